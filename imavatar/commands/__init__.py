@@ -1,0 +1,1 @@
+"""One module per `imavatar` subcommand (see imavatar/cli.py)."""
