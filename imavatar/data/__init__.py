@@ -1,0 +1,1 @@
+"""Layer 2: the IMAvatar data format, datasets, ray sampling and the synthetic generator."""

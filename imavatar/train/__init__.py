@@ -1,0 +1,1 @@
+"""Training: checkpoints, scalar logging and the training loop."""
