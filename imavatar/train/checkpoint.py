@@ -1,0 +1,201 @@
+"""Crash-safe training checkpoints.
+
+A checkpoint is `torch.save({"format": "imavatar-ckpt", "version": 1, "state": state})`.
+Saving writes a temporary file in the target's folder, flushes and fsyncs it and
+renames it over the target (`os.replace` is atomic on POSIX and Windows), so
+`ckpt.pt` is always either the previous or the new complete checkpoint, even when
+the process is killed mid-write. Periodic copies are hard links to that file.
+
+Why `torch.load(weights_only=False)`: a training state holds more than tensors
+(config dataclasses, numpy arrays, Python/numpy RNG states), which the restricted
+weights-only unpickler refuses. Full unpickling can run code from the file, so we
+first check, without unpickling, that the file is a complete torch archive whose
+pickle starts with our format marker; anything else is refused with a clear
+message. Only load checkpoints you trust, as with any pickle.
+"""
+from __future__ import annotations
+
+import os
+import pickletools
+import re
+import shutil
+import tempfile
+import zipfile
+from pathlib import Path
+
+import torch
+
+from ..errors import ImavatarError
+
+FORMAT = "imavatar-ckpt"
+VERSION = 1  # bump when the layout of `state` changes incompatibly
+
+
+def _fsync_dir(folder: Path) -> None:
+    """Persist a rename (POSIX; directories cannot be opened this way on Windows)."""
+    try:
+        fd = os.open(folder, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
+def _temp_prefix(path: Path) -> str:
+    return f".{path.name}."
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except (PermissionError, OSError):
+        return True
+    return True
+
+
+def remove_stale_temp_files(path) -> list[Path]:
+    """Delete temp files left by saves of `path` whose writing process no longer exists."""
+    path = Path(path)
+    removed = []
+    pattern = re.compile(re.escape(_temp_prefix(path)) + r"(\d+)\..*\.tmp$")
+    for candidate in path.parent.glob(_temp_prefix(path) + "*.tmp"):
+        m = pattern.match(candidate.name)
+        if m and int(m.group(1)) != os.getpid() and not _pid_alive(int(m.group(1))):
+            candidate.unlink(missing_ok=True)
+            removed.append(candidate)
+    return removed
+
+
+def save_checkpoint(path, state: dict, *, format: str = FORMAT, version: int = VERSION) -> Path:
+    """Atomically write `state` (any torch-picklable dict) to path; returns the path."""
+    if not isinstance(state, dict):
+        raise ImavatarError(f"{path}: checkpoint state must be a dict, got {type(state).__name__}")
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    remove_stale_temp_files(path)
+    # the pid in the name tells a later save whether the writer of a leftover file is gone
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f"{_temp_prefix(path)}{os.getpid()}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            torch.save({"format": format, "version": int(version), "state": state}, f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    _fsync_dir(path.parent)
+    return path
+
+
+_STRING_OPS = {"BINUNICODE", "SHORT_BINUNICODE", "UNICODE", "BINUNICODE8"}
+_INT_OPS = {"BININT", "BININT1", "BININT2", "INT", "LONG", "LONG1"}
+
+
+def _pickle_header(data: bytes) -> list:
+    """The first string/int literals of a pickle, read with pickletools (nothing is executed)."""
+    literals = []
+    for n, (op, arg, _) in enumerate(pickletools.genops(data)):
+        if op.name in _STRING_OPS or op.name in _INT_OPS:
+            literals.append(arg)
+        if len(literals) == 4 or n > 40:
+            break
+    return literals
+
+
+def checkpoint_info(path, expect_format: str = FORMAT) -> dict:
+    """{"format", "version"} of a checkpoint after checking, without unpickling, that it is one of ours.
+
+    Raises ImavatarError for a missing file, a truncated or corrupt archive, or a file
+    that is not a checkpoint of the expected format.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise ImavatarError(f"{path}: checkpoint not found")
+    try:
+        with zipfile.ZipFile(path) as zf:
+            pkl = [n for n in zf.namelist() if n.endswith("/data.pkl") or n == "data.pkl"]
+            if len(pkl) != 1:
+                raise ImavatarError(f"{path}: not an imavatar checkpoint (a zip archive, but not one written by torch.save)")
+            bad = zf.testzip()  # CRC of every record: catches bit rot and partial overwrites
+            if bad is not None:
+                raise ImavatarError(f"{path}: corrupt checkpoint (record {bad} fails its checksum)")
+            data = zf.read(pkl[0])
+    except zipfile.BadZipFile:
+        raise ImavatarError(f"{path}: truncated or corrupt checkpoint (not a complete archive; "
+                            "was the writer interrupted or is it another kind of file?)") from None
+    except (OSError, EOFError, zipfile.LargeZipFile, RuntimeError) as err:
+        raise ImavatarError(f"{path}: unreadable checkpoint ({type(err).__name__}: {err})") from None
+    try:
+        head = _pickle_header(data)
+    except Exception:
+        raise ImavatarError(f"{path}: corrupt checkpoint (its pickle cannot be parsed)") from None
+    if len(head) < 4 or head[0] != "format" or head[2] != "version" or not isinstance(head[3], int):
+        raise ImavatarError(f"{path}: not an imavatar checkpoint (no '{expect_format}' format marker)")
+    if head[1] != expect_format:
+        raise ImavatarError(f"{path}: expected a '{expect_format}' checkpoint, got format '{head[1]}'")
+    return {"format": head[1], "version": head[3]}
+
+
+def load_checkpoint(path, expect_format: str = FORMAT, *, max_version: int = VERSION,
+                    map_location="cpu") -> dict:
+    """The state dict saved by save_checkpoint; clear ImavatarError for anything else."""
+    path = Path(path)
+    info = checkpoint_info(path, expect_format)
+    if info["version"] > max_version:
+        raise ImavatarError(f"{path}: checkpoint version {info['version']} is newer than this imavatar reads "
+                            f"(<= {max_version}); update imavatar")
+    try:
+        payload = torch.load(path, map_location=map_location, weights_only=False)  # see module docstring
+    except Exception as err:
+        raise ImavatarError(f"{path}: corrupt checkpoint ({type(err).__name__}: {str(err).splitlines()[0]})") from None
+    if not isinstance(payload, dict) or payload.get("format") != expect_format or not isinstance(payload.get("state"), dict):
+        raise ImavatarError(f"{path}: not an imavatar checkpoint (unexpected content)")
+    return payload["state"]
+
+
+def _copy_pattern(path: Path) -> re.Pattern:
+    return re.compile(re.escape(path.stem) + r"_(\d+)" + re.escape(path.suffix) + "$")
+
+
+def periodic_copies(path) -> list[tuple[int, Path]]:
+    """(step, path) of the periodic copies of `path` (e.g. ckpt_00001000.pt), oldest first."""
+    path = Path(path)
+    pattern = _copy_pattern(path)
+    found = [(int(m.group(1)), p) for p in path.parent.glob(f"{path.stem}_*{path.suffix}")
+             if (m := pattern.match(p.name))]
+    return sorted(found)
+
+
+def keep_periodic_copy(path, step: int, keep: int | None = 5) -> Path:
+    """Snapshot `path` as <stem>_<step:08d><suffix> beside it, keeping the newest `keep` copies.
+
+    keep=None keeps all. The snapshot is a hard link (free, and safe because
+    save_checkpoint replaces the file instead of rewriting it), or a copy where the
+    file system has no hard links.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise ImavatarError(f"{path}: checkpoint not found, cannot keep a copy of it")
+    if int(step) < 0:
+        raise ImavatarError(f"{path}: periodic copy step must be >= 0, got {step}")
+    if keep is not None and int(keep) < 1:
+        raise ImavatarError(f"{path}: keep must be at least 1 (or None for all), got {keep}")
+    dst = path.with_name(f"{path.stem}_{int(step):08d}{path.suffix}")
+    tmp = path.with_name(f"{_temp_prefix(dst)}{os.getpid()}.link.tmp")
+    tmp.unlink(missing_ok=True)
+    try:
+        os.link(path, tmp)
+    except OSError:
+        shutil.copy2(path, tmp)
+    os.replace(tmp, dst)
+    if keep is not None:
+        for _, old in periodic_copies(path)[:-int(keep)]:
+            old.unlink(missing_ok=True)
+    return dst

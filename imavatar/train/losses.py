@@ -1,0 +1,53 @@
+"""Training objectives of the paper (Eq. 11-14), as pure functions on per-ray tensors."""
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as Fn
+from torch import Tensor
+
+
+def rgb_loss(pred: Tensor, gt: Tensor, inside: Tensor) -> Tensor:
+    """Eq. 11: L1 over the pixels P_in with a surface hit, normalised by all pixels |P|.
+
+    pred, gt: [N, 3], inside: [N] bool
+    """
+    if not inside.any():
+        return pred.sum() * 0.0
+    return (pred[inside] - gt[inside]).abs().sum() / (3 * pred.shape[0])
+
+
+def mask_loss(sdf: Tensor, gt_mask: Tensor, outside: Tensor, alpha: float) -> Tensor:
+    """Eq. 12: cross-entropy of the occupancy sigmoid(-alpha * sdf) against the GT mask,
+    over the rays outside P_in, normalised by all pixels |P|.
+
+    sdf: [N] (at x_c*, the minimum-sdf point of the ray for misses), gt_mask: [N] float, outside: [N] bool
+    """
+    if not outside.any():
+        return sdf.sum() * 0.0
+    logits = -alpha * sdf[outside]
+    return Fn.binary_cross_entropy_with_logits(logits, gt_mask[outside], reduction="sum") / (alpha * sdf.shape[0])
+
+
+def flame_loss(pred: dict, gt: dict, valid: Tensor, n_total: int, w_e: float, w_p: float, w_w: float) -> Tensor:
+    """Eq. 13: E, P, W of the deformation field against the nearest template vertex's.
+
+    pred/gt: dicts with E [N, 50, 3], P [N, 36, 3], W [N, 5]; valid: [N] bool (points near the template)
+    """
+    if not valid.any():
+        return pred["W"].sum() * 0.0
+    def sq(a, b):
+        return ((a[valid] - b[valid]) ** 2).flatten(1).sum(-1).sum()
+    return (w_e * sq(pred["E"], gt["E"]) + w_p * sq(pred["P"], gt["P"]) + w_w * sq(pred["W"], gt["W"])) / n_total
+
+
+def eikonal_loss(grad: Tensor) -> Tensor:
+    """IDR's regulariser that keeps the canonical field a signed distance: (|grad f| - 1)^2.
+
+    grad: [M, 3]
+    """
+    return ((grad.norm(dim=-1) - 1) ** 2).mean()
+
+
+def psnr(pred: Tensor, gt: Tensor) -> Tensor:
+    mse = ((pred - gt) ** 2).mean()
+    return -10 * torch.log10(mse.clamp_min(1e-12))

@@ -1,0 +1,155 @@
+import dataclasses
+import os
+import pickle
+import random
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+import torch
+
+from imavatar.errors import ImavatarError
+from imavatar.train import checkpoint as ck
+
+
+@dataclasses.dataclass
+class Config:
+    lr: float = 1e-4
+    preset: str = "cpu"
+
+
+def sample_state():
+    return {"step": 12, "model": {"w": torch.randn(4, 3), "b": torch.zeros(3)}, "config": Config(),
+            "np_rng": np.random.default_rng(0).bit_generator.state, "torch_rng": torch.get_rng_state(),
+            "array": np.arange(5.0)}
+
+
+def test_roundtrip(tmp_path):
+    state = sample_state()
+    path = ck.save_checkpoint(tmp_path / "run" / "ckpt.pt", state)
+    back = ck.load_checkpoint(path)
+    assert back["step"] == 12 and back["config"] == Config()
+    assert torch.equal(back["model"]["w"], state["model"]["w"])
+    assert torch.equal(back["torch_rng"], state["torch_rng"]) and np.array_equal(back["array"], state["array"])
+    assert ck.checkpoint_info(path) == {"format": ck.FORMAT, "version": ck.VERSION}
+    assert [p.name for p in path.parent.iterdir()] == ["ckpt.pt"]  # no temp file left
+
+
+def test_missing_truncated_corrupt_and_foreign_files(tmp_path):
+    path = ck.save_checkpoint(tmp_path / "ckpt.pt", {"w": torch.randn(10_000)})
+    data = path.read_bytes()
+    with pytest.raises(ImavatarError, match="checkpoint not found"):
+        ck.load_checkpoint(tmp_path / "nope.pt")
+    for cut in (0, 10, len(data) // 3, len(data) - 5):
+        (tmp_path / "cut.pt").write_bytes(data[:cut])
+        with pytest.raises(ImavatarError, match="truncated or corrupt"):
+            ck.load_checkpoint(tmp_path / "cut.pt")
+    flipped = bytearray(data)
+    flipped[len(data) // 2] ^= 0xFF  # inside the tensor record
+    (tmp_path / "flip.pt").write_bytes(bytes(flipped))
+    with pytest.raises(ImavatarError, match="corrupt checkpoint"):
+        ck.load_checkpoint(tmp_path / "flip.pt")
+    torch.save({"w": torch.zeros(3)}, tmp_path / "plain.pt")
+    with pytest.raises(ImavatarError, match="not an imavatar checkpoint"):
+        ck.load_checkpoint(tmp_path / "plain.pt")
+    (tmp_path / "text.pt").write_text("hello")
+    with pytest.raises(ImavatarError, match="truncated or corrupt"):
+        ck.load_checkpoint(tmp_path / "text.pt")
+    with pytest.raises(ImavatarError, match="expected a 'imavatar-mesh' checkpoint, got format 'imavatar-ckpt'"):
+        ck.load_checkpoint(path, expect_format="imavatar-mesh")
+
+
+def test_newer_version_and_bad_state(tmp_path):
+    path = ck.save_checkpoint(tmp_path / "ckpt.pt", {"x": 1}, version=ck.VERSION + 1)
+    with pytest.raises(ImavatarError, match="newer than this imavatar reads"):
+        ck.load_checkpoint(path)
+    with pytest.raises(ImavatarError, match="must be a dict"):
+        ck.save_checkpoint(tmp_path / "ckpt.pt", [1, 2])
+
+
+def test_failed_save_keeps_previous_file(tmp_path):
+    path = ck.save_checkpoint(tmp_path / "ckpt.pt", {"step": 1})
+    with pytest.raises((pickle.PicklingError, AttributeError)):  # lambdas do not pickle
+        ck.save_checkpoint(path, {"step": 2, "bad": lambda: None})
+    assert ck.load_checkpoint(path) == {"step": 1}
+    assert [p.name for p in tmp_path.iterdir()] == ["ckpt.pt"]
+
+
+def test_periodic_copies(tmp_path):
+    path = tmp_path / "ckpt.pt"
+    for step in (100, 200, 300, 400):
+        ck.save_checkpoint(path, {"step": step})
+        ck.keep_periodic_copy(path, step, keep=2)
+    assert [(s, p.name) for s, p in ck.periodic_copies(path)] == [(300, "ckpt_00000300.pt"), (400, "ckpt_00000400.pt")]
+    ck.save_checkpoint(path, {"step": 500})  # replacing ckpt.pt leaves the snapshots alone
+    assert ck.load_checkpoint(tmp_path / "ckpt_00000300.pt") == {"step": 300}
+    assert ck.load_checkpoint(tmp_path / "ckpt_00000400.pt") == {"step": 400}
+    ck.keep_periodic_copy(path, 500, keep=None)
+    assert len(ck.periodic_copies(path)) == 3
+    with pytest.raises(ImavatarError, match="keep must be at least 1"):
+        ck.keep_periodic_copy(path, 600, keep=0)
+    with pytest.raises(ImavatarError, match="checkpoint not found"):
+        ck.keep_periodic_copy(tmp_path / "other.pt", 1)
+
+
+CHILD = """
+import sys, torch
+from imavatar.train.checkpoint import save_checkpoint
+path, n = sys.argv[1], int(sys.argv[2])
+for i in range(1, 1_000_000):
+    save_checkpoint(path, {"step": i, "w": torch.full((n,), float(i)), "meta": {"step": i}})
+    print(i, flush=True)
+"""
+
+
+def _start_saver(path, n):
+    proc = subprocess.Popen([sys.executable, "-c", CHILD, str(path), str(n)], stdout=subprocess.PIPE, text=True)
+    assert proc.stdout.readline().strip() == "1", "the saving process did not start"
+    return proc
+
+
+def _kill(proc):
+    proc.send_signal(signal.SIGKILL)
+    proc.wait(timeout=10)
+    proc.stdout.close()
+    assert proc.returncode == -signal.SIGKILL
+
+
+def _check_consistent(path):
+    state = ck.load_checkpoint(path)
+    assert state["step"] >= 1 and state["meta"]["step"] == state["step"]
+    assert torch.all(state["w"] == float(state["step"]))
+    return state["step"]
+
+
+def test_sigkill_during_saves_never_corrupts(tmp_path):
+    path = tmp_path / "ckpt.pt"
+    n = 4_000_000  # 16 MB per save: a write takes long enough to be hit
+    rng = random.Random(1234)
+    for _ in range(3):  # killed at random moments
+        proc = _start_saver(path, n)
+        time.sleep(rng.uniform(0.0, 0.4))
+        _kill(proc)
+        _check_consistent(path)
+    # and once for sure in the middle of writing the temp file
+    proc = _start_saver(path, n)
+    deadline = time.monotonic() + 10
+    while not list(tmp_path.glob(".ckpt.pt.*.tmp")) and time.monotonic() < deadline:
+        time.sleep(0.0005)
+    _kill(proc)
+    assert list(tmp_path.glob(".ckpt.pt.*.tmp")), "the kill did not land during a write"
+    _check_consistent(path)
+    # the dead writer's temp file is cleaned up by the next save
+    ck.save_checkpoint(path, {"step": 0})
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["ckpt.pt"]
+
+
+def test_temp_files_of_live_writers_are_kept(tmp_path):
+    path = tmp_path / "ckpt.pt"
+    live = tmp_path / f".ckpt.pt.{os.getppid()}.abc.tmp"  # the parent process is alive
+    live.write_bytes(b"partial")
+    ck.save_checkpoint(path, {"step": 1})
+    assert live.exists()
