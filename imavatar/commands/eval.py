@@ -1,0 +1,52 @@
+"""imavatar eval: metrics of a trained avatar on a dataset split."""
+from __future__ import annotations
+
+HELP = "evaluate a checkpoint on a dataset split (L1/PSNR/SSIM/LPIPS, normals, keypoints, chamfer)"
+
+
+def add_arguments(parser) -> None:
+    parser.add_argument("checkpoint", help="RUN/ckpt.pt")
+    parser.add_argument("--data", required=True, help="dataset folder")
+    parser.add_argument("--split", default="test", help="sequence folder to evaluate (default test)")
+    parser.add_argument("--out", required=True, help="metrics JSON path (a markdown table is written beside it)")
+    parser.add_argument("--res", type=int, help="render resolution (default: the training resolution)")
+    parser.add_argument("--tracer", default="fast", choices=["fast", "dense"])
+    parser.add_argument("--max-frames", type=int, help="evaluate at most this many frames (evenly spaced)")
+    parser.add_argument("--images", help="also write pred | normals | GT PNGs into this folder")
+    parser.add_argument("--device", default="auto")
+    parser.add_argument("--quiet", action="store_true")
+
+
+def metrics_markdown(metrics: dict, title: str) -> str:
+    from imavatar.eval.report import binned_table, markdown_table
+
+    rows = [{"region": r, **{k: metrics[r][k] for k in ("l1", "psnr", "ssim", "lpips")}} for r in ("face", "mask")]
+    text = [f"# {title}", "", markdown_table(rows), "",
+            markdown_table([{k: metrics[k] for k in ("normal_error_deg", "keypoint_error_px", "chamfer", "frames")}]), ""]
+    for name, bins in metrics["bins"].items():
+        text += [f"## by {name}", "", binned_table(bins, name, ["face_psnr", "normal_error_deg", "keypoint_error_px"]), ""]
+    return "\n".join(text)
+
+
+def run(args) -> int:
+    from pathlib import Path
+
+    from imavatar.eval.evaluate import evaluate
+    from imavatar.eval.report import format_value, write_markdown, write_metrics_json
+    from imavatar.train.model_io import load_trained_avatar, resolve_device
+
+    trained = load_trained_avatar(args.checkpoint, resolve_device(args.device))
+    res = args.res
+    if res is None:
+        from imavatar.train.checkpoint import load_checkpoint
+        res = int(load_checkpoint(args.checkpoint)["config"]["resolution"])
+    metrics = evaluate(trained, args.data, args.split, res, args.tracer, max_frames=args.max_frames,
+                       image_dir=args.images, progress=not args.quiet)
+    out = Path(args.out)
+    write_metrics_json(out, metrics)
+    write_markdown(out.with_suffix(".md"), metrics_markdown(metrics, f"{args.checkpoint} on {args.data}/{args.split}"))
+    f = metrics["face"]
+    print(f"{metrics['frames']} frames: face PSNR {format_value(f['psnr'])} dB, SSIM {format_value(f['ssim'])}, "
+          f"normal error {format_value(metrics['normal_error_deg'])} deg, keypoints "
+          f"{format_value(metrics['keypoint_error_px'])} px -> {out}")
+    return 0

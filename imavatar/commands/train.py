@@ -1,0 +1,82 @@
+"""imavatar train: learn an avatar from a dataset folder."""
+from __future__ import annotations
+
+import argparse
+from dataclasses import fields
+
+HELP = "train an implicit morphable avatar on a dataset (DIR/train)"
+
+
+def add_config_arguments(parser: argparse.ArgumentParser) -> None:
+    """One --flag per TrainConfig field, its docstring as help."""
+    from imavatar.train.config import TrainConfig
+
+    docs = _field_docs(TrainConfig)
+    for f in fields(TrainConfig):
+        flag = "--" + f.name.replace("_", "-")
+        if f.type in ("bool", bool):
+            parser.add_argument(flag, action=argparse.BooleanOptionalAction, default=None, help=docs.get(f.name))
+        else:
+            kind = {"int": int, "float": float, "str": str}.get(str(f.type), str)
+            parser.add_argument(flag, type=kind, default=None, help=f"{docs.get(f.name, '')} (default {f.default})")
+
+
+def _field_docs(cls) -> dict:
+    import ast
+    import inspect
+    import textwrap
+
+    tree = ast.parse(textwrap.dedent(inspect.getsource(cls)))
+    body = tree.body[0].body
+    docs = {}
+    for a, b in zip(body, body[1:]):
+        if isinstance(a, ast.AnnAssign) and isinstance(b, ast.Expr) and isinstance(getattr(b, "value", None), ast.Constant):
+            docs[a.target.id] = str(b.value.value)
+    return docs
+
+
+def config_from_args(args):
+    from imavatar.train.config import TrainConfig
+
+    cfg = TrainConfig()
+    for f in fields(TrainConfig):
+        value = getattr(args, f.name, None)
+        if value is not None:
+            setattr(cfg, f.name, value)
+    return cfg
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--data", required=True, help="dataset folder (with train/ and test/ sequences)")
+    parser.add_argument("--out", required=True, help="run folder (ckpt.pt, val/, scalars.csv)")
+    parser.add_argument("--iters", type=int, help="train until this many steps in total")
+    parser.add_argument("--minutes", type=float, help="train for this many minutes")
+    parser.add_argument("--resume", action="store_true", help="continue the run in --out")
+    parser.add_argument("--subject", help="morphable head: builtin:K (default: what the dataset records)")
+    parser.add_argument("--flame", help="your FLAME generic_model.pkl (shape_params of the dataset are applied)")
+    parser.add_argument("--no-flame-loss", action="store_true", help="train without the FLAME loss ('Ours-')")
+    parser.add_argument("--device", default="auto", help="auto, cpu or cuda[:N]")
+    parser.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_config_arguments(parser)
+
+
+def run(args) -> int:
+    from imavatar.errors import ImavatarError
+    from imavatar.train.model_io import resolve_device
+    from imavatar.train.trainer import Trainer
+
+    if args.iters is None and args.minutes is None:
+        raise ImavatarError("train: give --iters N or --minutes T")
+    cfg = config_from_args(args)
+    if args.no_flame_loss:
+        cfg.flame_weight = 0.0
+    trainer = Trainer(args.data, args.out, cfg, subject=args.subject, flame=args.flame,
+                      device=resolve_device(args.device), resume=args.resume, progress=not args.quiet)
+    try:
+        scalars = trainer.run(iters=args.iters, minutes=args.minutes)
+    except KeyboardInterrupt:
+        print(f"saved {trainer.ckpt_path} at step {trainer.step}; continue with --resume")
+        return 130
+    print(f"step {trainer.step}: loss {scalars.get('total', float('nan')):.4f}, "
+          f"psnr {scalars.get('psnr', float('nan')):.2f} dB; checkpoint {trainer.ckpt_path}")
+    return 0

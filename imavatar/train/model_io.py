@@ -1,0 +1,78 @@
+"""Building an avatar for training and rebuilding it from a checkpoint.
+
+The checkpoint is self-contained: the morphable head spec, the network
+configuration and the tracer settings travel with the weights, so eval, mesh
+export and the viewer need nothing but the file.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from ..errors import ImavatarError
+from ..fields.presets import FieldsConfig, preset
+from ..morphable.head import MorphableHead
+from ..morphable.spec import HeadSpec
+from ..render.avatar import ImplicitAvatar
+from ..render.config import TracerConfig
+from .checkpoint import load_checkpoint
+
+
+def build_avatar(spec: HeadSpec, preset_name: str, latent_dim: int = 0, device="cpu") -> ImplicitAvatar:
+    return ImplicitAvatar(MorphableHead(spec), preset(preset_name, latent_dim)).to(device)
+
+
+@dataclass
+class TrainedAvatar:
+    """A trained avatar and what a user of it needs beside the weights."""
+
+    avatar: ImplicitAvatar
+    tracer: TracerConfig
+    step: int
+    train_expression: np.ndarray  # [F, 50] the training frames' parameters (viewer histograms)
+    train_pose: np.ndarray  # [F, 15]
+    coarse_mesh: object | None  # the fast path's last mesh, if saved
+    path: Path
+
+
+def avatar_from_state(state: dict, path: str | Path = "checkpoint", device="cpu") -> TrainedAvatar:
+    path = Path(path)
+    for key in ("head", "fields", "model", "tracer"):
+        if key not in state:
+            raise ImavatarError(f"{path}: not an avatar checkpoint (missing '{key}')")
+    spec = HeadSpec.from_arrays(state["head"], source=str(path))
+    avatar = ImplicitAvatar(MorphableHead(spec), FieldsConfig.from_dict(state["fields"], source=str(path)))
+    try:
+        avatar.load_state_dict(state["model"])
+    except RuntimeError as err:
+        first = str(err).splitlines()[0]
+        raise ImavatarError(f"{path}: weights do not fit the stored model configuration ({first})") from None
+    avatar.to(device).eval()
+    dist = state.get("train_params") or {}
+    return TrainedAvatar(
+        avatar=avatar,
+        tracer=TracerConfig(**state["tracer"]),
+        step=int(state.get("step", 0)),
+        train_expression=np.asarray(dist.get("expression", np.zeros((0, 50))), np.float32),
+        train_pose=np.asarray(dist.get("pose", np.zeros((0, 15))), np.float32),
+        coarse_mesh=state.get("coarse_mesh"),
+        path=path,
+    )
+
+
+def load_trained_avatar(path: str | Path, device="cpu") -> TrainedAvatar:
+    """Load `imavatar train`'s ckpt.pt; clear errors for missing, corrupt or foreign files."""
+    return avatar_from_state(load_checkpoint(path, map_location="cpu"), path, device)
+
+
+def resolve_device(name: str) -> torch.device:
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if name.startswith("cuda") and not torch.cuda.is_available():
+        raise ImavatarError(f"--device {name}: CUDA is not available on this machine")
+    if name != "cpu" and not name.startswith("cuda"):
+        raise ImavatarError(f"--device must be auto, cpu or cuda[:N], got '{name}'")
+    return torch.device(name)

@@ -1,0 +1,258 @@
+"""The training loop: one pixel's path is data -> rays -> search/trace -> shading -> loss.
+
+    trainer = Trainer(data_dir, run_dir, TrainConfig(), device="cpu")
+    trainer.run(iters=2000)          # or minutes=10; Ctrl-C saves and exits cleanly
+
+Every step draws its frame and rays from a generator seeded by (seed, step), and
+the checkpoint holds everything that evolves (weights, Adam, per-frame codes, the
+fast path's coarse mesh), so a resumed run ends where an uninterrupted one would.
+"""
+from __future__ import annotations
+
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from ..data.dataset import FrameDataset
+from ..data.locate import open_split, subject_of
+from ..data.rays import sample_rays
+from ..errors import ImavatarError
+from ..morphable.flame import load_flame
+from ..morphable.spec import HeadSpec
+from ..morphable.subject import DEFAULT_SUBJECT, resolve_subject
+from ..render.config import TracerConfig
+from ..render.rays import Rays
+from ..render.renderer import Renderer
+from . import losses as L
+from .checkpoint import keep_periodic_copy, load_checkpoint, save_checkpoint
+from .config import TrainConfig
+from .frame_codes import FrameCodes
+from .guard import DivergenceGuard
+from .logger import ScalarLogger
+from .model_io import build_avatar
+from .pseudo_gt import NearestVertexLookup
+from .validation import save_validation_image
+
+CKPT_NAME = "ckpt.pt"
+NAN_HOOK = "IMAVATAR_TEST_NAN_STEPS"  # test hook: comma-separated steps whose loss is made NaN
+
+
+def training_subject(split, subject: str | None, flame: str | None) -> tuple[HeadSpec, str]:
+    """The morphable head behind a dataset: explicit flags, else what the dataset records."""
+    if flame is not None:
+        return load_flame(flame, shape_params=split.sequences[0].shape_params), f"flame:{flame}"
+    subject = subject or subject_of(split) or DEFAULT_SUBJECT
+    return resolve_subject(subject), subject
+
+
+class Trainer:
+    def __init__(self, data_dir: str | Path, run_dir: str | Path, cfg: TrainConfig | None = None,
+                 subject: str | None = None, flame: str | None = None, device="cpu", resume: bool = False,
+                 progress: bool = True):
+        self.run_dir = Path(run_dir)
+        self.ckpt_path = self.run_dir / CKPT_NAME
+        self.progress = progress
+        self.device = torch.device(device)
+        state = None
+        if resume:
+            if not self.ckpt_path.is_file():
+                raise ImavatarError(f"--resume: no checkpoint at {self.ckpt_path}")
+            state = load_checkpoint(self.ckpt_path)
+            cfg = TrainConfig.from_dict(state["config"])
+            subject = state.get("subject", subject)
+        elif self.ckpt_path.exists():
+            raise ImavatarError(f"{self.ckpt_path} exists: pass --resume to continue it or choose another --out")
+        self.cfg = cfg = cfg or TrainConfig()
+        cfg.validate()
+        torch.manual_seed(cfg.seed)
+
+        split = open_split(data_dir, "train")
+        self.data_dir = str(data_dir)
+        self.dataset = FrameDataset(split, resolution=cfg.resolution, progress=progress)
+        if state is not None and "head" in state:
+            self.spec, self.subject = HeadSpec.from_arrays(state["head"], str(self.ckpt_path)), subject
+        else:
+            self.spec, self.subject = training_subject(split, subject, flame)
+        self.avatar = build_avatar(self.spec, cfg.preset, cfg.latent_dim, self.device)
+        self.codes = FrameCodes(len(self.dataset), cfg.latent_dim, cfg.refine_pose).to(self.device)
+        self.renderer = Renderer(self.avatar, cfg.tracer, TracerConfig(mesh_refresh_every=cfg.mesh_refresh_every))
+        self.optimizer = torch.optim.Adam(self.trainable_parameters(), lr=cfg.lr)
+        self.pseudo_gt = NearestVertexLookup.from_head(self.avatar.head, cfg.flame_max_distance)
+        self.guard = DivergenceGuard()
+        self.step = 0
+        self.lr_scale = 1.0
+        self.elapsed = 0.0
+        frames = [seq.frames[f] for seq, f in (split.frame(i) for i in range(len(split)))]
+        self.train_params = {"expression": np.stack([f.expression for f in frames]).astype(np.float32),
+                             "pose": np.stack([f.pose for f in frames]).astype(np.float32)}
+        if state is not None:
+            self._load_state(state)
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        self.logger = ScalarLogger(self.run_dir, resume_step=self.step if resume else None)
+        nan_steps = os.environ.get(NAN_HOOK, "")
+        self._nan_steps = {int(s) for s in nan_steps.split(",") if s.strip()}
+
+    def trainable_parameters(self) -> list:
+        return [p for p in list(self.avatar.parameters()) + list(self.codes.parameters()) if p.requires_grad]
+
+    # ------------------------------------------------------------------ state
+    def state_dict(self) -> dict:
+        return {
+            "model": self.avatar.state_dict(), "optimizer": self.optimizer.state_dict(),
+            "codes": self.codes.state_dict(), "step": self.step, "config": self.cfg.to_dict(),
+            "fields": self.avatar.config.to_dict(), "tracer": self.renderer.config.to_dict(),
+            "head": self.spec.to_arrays(), "subject": self.subject, "data": self.data_dir,
+            "train_params": self.train_params, "coarse_mesh": self.renderer.mesh,
+            "since_refresh": self.renderer._since_refresh, "guard": self.guard.state_dict(),
+            "lr_scale": self.lr_scale, "elapsed": self.elapsed, "method": "imavatar",
+        }
+
+    def _load_state(self, state: dict) -> None:
+        try:
+            self.avatar.load_state_dict(state["model"])
+            self.codes.load_state_dict(state["codes"])
+            self.optimizer.load_state_dict(state["optimizer"])
+        except (RuntimeError, ValueError, KeyError) as err:
+            raise ImavatarError(f"{self.ckpt_path}: checkpoint does not match this dataset/model "
+                                f"({str(err).splitlines()[0]})") from None
+        self.step = int(state["step"])
+        self.renderer.mesh = state.get("coarse_mesh")
+        self.renderer._since_refresh = int(state.get("since_refresh", 0))
+        self.guard.load_state_dict(state.get("guard", {}))
+        self.lr_scale = float(state.get("lr_scale", 1.0))
+        self.elapsed = float(state.get("elapsed", 0.0))
+
+    def save(self) -> None:
+        save_checkpoint(self.ckpt_path, self.state_dict())
+
+    def rollback(self) -> None:
+        """Back to the last checkpoint with half the learning rate."""
+        state = load_checkpoint(self.ckpt_path)
+        step = self.step
+        self._load_state(state)
+        self.step = step  # keep drawing new batches instead of replaying the failing ones
+        self.lr_scale *= self.guard.lr_factor
+        self.guard.rolled_back()
+        tqdm.write(f"step {step}: {self.guard.max_consecutive} non-finite steps in a row; rolled back to the "
+                   f"last checkpoint, learning rate x{self.lr_scale:g}")
+
+    # ------------------------------------------------------------------ one step
+    def learning_rate(self) -> float:
+        return self.cfg.lr * self.lr_scale * 0.5 ** (self.step / self.cfg.lr_half_life)
+
+    def _batch(self, generator: torch.Generator):
+        idx = int(torch.randint(len(self.dataset), (1,), generator=generator))
+        item = self.dataset[idx]
+        rb = sample_rays(item, self.cfg.rays, generator)
+        dev = self.device
+        pose, world_mat, latent = self.codes.apply(torch.tensor([idx], device=dev), item["pose"][None].to(dev),
+                                                   item["world_mat"][None].to(dev))
+        cond = self.avatar.condition(item["expression"][None].to(dev), pose, latent)
+        H, W = item["mask"].shape
+        rays = Rays.from_pixels(rb.uv[None].to(dev), world_mat, item["K"][None].to(dev), (H, W))
+        return rb, cond, rays
+
+    def losses(self, rb, out, generator: torch.Generator) -> dict:
+        cfg, dev = self.cfg, self.device
+        hit, gt_rgb, gt_mask = out.hit[0], rb.rgb.to(dev), rb.mask.to(dev)
+        inside = hit & gt_mask
+        terms = {"rgb": L.rgb_loss(out.rgb[0], gt_rgb, inside),
+                 "mask": L.mask_loss(out.sdf[0], gt_mask.float(), ~inside & out.sdf_valid[0], cfg.mask_alpha)}
+        total = terms["rgb"] + cfg.mask_weight * terms["mask"]
+        if cfg.flame_weight > 0 and out.fields:
+            pred = {k: out.fields[k][0] for k in ("E", "P", "W")}
+            gt, near = self.pseudo_gt(out.x_c[0])
+            terms["flame"] = L.flame_loss(pred, gt, inside & near, hit.shape[0], cfg.flame_e, cfg.flame_p, cfg.flame_w)
+            total = total + cfg.flame_weight * terms["flame"]
+        if cfg.eikonal_weight > 0:
+            r = self.renderer.config.bounding_radius
+            pts = (torch.rand(cfg.eikonal_points, 3, generator=generator) * 2 - 1).to(dev) * r
+            _, _, grad = self.avatar.sdf_gradient(pts, create_graph=True)
+            terms["eikonal"] = L.eikonal_loss(grad)
+            total = total + cfg.eikonal_weight * terms["eikonal"]
+        if self.step in self._nan_steps:
+            total = total * float("nan")
+        terms["total"] = total
+        with torch.no_grad():
+            terms["psnr"] = L.psnr(out.rgb[0][inside], gt_rgb[inside]) if inside.any() else torch.tensor(0.0)
+            terms["hit_iou"] = (hit & gt_mask).sum() / (hit | gt_mask).sum().clamp_min(1)
+        return terms
+
+    def train_step(self) -> dict:
+        generator = torch.Generator().manual_seed(self.cfg.seed * 1_000_003 + self.step)
+        for group in self.optimizer.param_groups:
+            group["lr"] = self.learning_rate()
+        rb, cond, rays = self._batch(generator)
+        out = self.renderer(rays, cond)
+        terms = self.losses(rb, out, generator)
+        self.optimizer.zero_grad(set_to_none=True)
+        terms["total"].backward()
+        if self.guard.check(terms["total"], self.trainable_parameters()):
+            self.optimizer.step()
+            terms["skipped"] = 0
+        else:
+            terms["skipped"] = 1
+            tqdm.write(f"step {self.step}: non-finite loss or gradient, step skipped")
+        self.step += 1
+        if self.guard.needs_rollback:
+            self.rollback()
+        return {k: float(v.detach()) if torch.is_tensor(v) else float(v) for k, v in terms.items()}
+
+    # ------------------------------------------------------------------ loop
+    def run(self, iters: int | None = None, minutes: float | None = None) -> dict:
+        """Train until `iters` total steps or `minutes` of this run; returns the last scalars."""
+        if iters is None and minutes is None:
+            raise ImavatarError("train: give --iters or --minutes")
+        cfg = self.cfg
+        if self.step == 0 and not self.ckpt_path.exists():
+            self.save()  # a valid checkpoint exists from the start (resume and roll-back target)
+        start = time.perf_counter()
+        base_elapsed = self.elapsed
+        bar = tqdm(total=iters, initial=self.step, disable=not self.progress, desc="train", unit="step")
+        scalars: dict = {}
+        try:
+            while True:
+                if iters is not None and self.step >= iters:
+                    break
+                if minutes is not None and time.perf_counter() - start >= minutes * 60:
+                    break
+                t0 = time.perf_counter()
+                scalars = self.train_step()
+                scalars["step_s"] = time.perf_counter() - t0
+                scalars["lr"] = self.learning_rate()
+                self.elapsed = base_elapsed + time.perf_counter() - start
+                self.logger.log(self.step, scalars)
+                bar.update(1)
+                bar.set_postfix(loss=f"{scalars['total']:.4f}", psnr=f"{scalars['psnr']:.1f}",
+                                iou=f"{scalars['hit_iou']:.2f}", s_step=f"{scalars['step_s']:.2f}")
+                if self.step % cfg.val_every == 0:
+                    self.validate()
+                if self.step % cfg.ckpt_every == 0:
+                    self.save()
+                    keep_periodic_copy(self.ckpt_path, self.step, keep=cfg.keep_checkpoints)
+        except KeyboardInterrupt:
+            tqdm.write(f"interrupted at step {self.step}: saving {self.ckpt_path}")
+            self.save()
+            bar.close()
+            self.logger.close()
+            raise
+        bar.close()
+        self.save()
+        self.validate()
+        self.logger.close()
+        return scalars
+
+    def validate(self) -> Path:
+        """RGB | normals | GT of the first training frame, as RUN/val/step_<step>.png."""
+        item = self.dataset[0]
+        idx = torch.tensor([0], device=self.device)
+        pose, world_mat, latent = self.codes.apply(idx, item["pose"][None].to(self.device),
+                                                   item["world_mat"][None].to(self.device))
+        cond = self.avatar.condition(item["expression"][None].to(self.device), pose, latent)
+        path = self.run_dir / "val" / f"step_{self.step:07d}.png"
+        save_validation_image(self.avatar, self.renderer, cond, world_mat[0], item, path)
+        return path
