@@ -89,6 +89,7 @@ class Trainer:
         frames = [seq.frames[f] for seq, f in (split.frame(i) for i in range(len(split)))]
         self.train_params = {"expression": np.stack([f.expression for f in frames]).astype(np.float32),
                              "pose": np.stack([f.pose for f in frames]).astype(np.float32)}
+        self.intrinsics = np.asarray(split.sequences[0].intrinsics, np.float32)  # the training camera
         if state is not None:
             self._load_state(state)
         self.run_dir.mkdir(parents=True, exist_ok=True)
@@ -106,7 +107,7 @@ class Trainer:
             "codes": self.codes.state_dict(), "step": self.step, "config": self.cfg.to_dict(),
             "fields": self.avatar.config.to_dict(), "tracer": self.renderer.config.to_dict(),
             "head": self.spec.to_arrays(), "subject": self.subject, "data": self.data_dir,
-            "train_params": self.train_params, "coarse_mesh": self.renderer.mesh,
+            "train_params": self.train_params, "intrinsics": self.intrinsics, "coarse_mesh": self.renderer.mesh,
             "since_refresh": self.renderer._since_refresh, "guard": self.guard.state_dict(),
             "lr_scale": self.lr_scale, "elapsed": self.elapsed, "method": "imavatar",
         }

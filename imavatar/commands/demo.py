@@ -1,0 +1,91 @@
+"""imavatar demo: the main job on the built-in subject, end to end."""
+from __future__ import annotations
+
+HELP = "synthesise the built-in subject, train a small avatar, evaluate, export a mesh, save a viewer screenshot"
+
+
+def add_arguments(parser) -> None:
+    parser.add_argument("--out", default="demo_out", help="working folder (data/, run/, metrics, mesh, screenshot)")
+    parser.add_argument("--subject", default="builtin:0")
+    parser.add_argument("--minutes", type=float, default=10.0, help="training time budget")
+    parser.add_argument("--iters", type=int, help="train this many steps instead of a time budget")
+    parser.add_argument("--synth-res", type=int, default=128, help="resolution of the synthetic images")
+    parser.add_argument("--train-frames", type=int, default=300)
+    parser.add_argument("--test-frames", type=int, default=60)
+    parser.add_argument("--res", type=int, default=64, help="training resolution")
+    parser.add_argument("--eval-frames", type=int, default=20, help="test frames evaluated")
+    parser.add_argument("--no-viewer", action="store_true", help="do not open the viewer even with a display")
+    parser.add_argument("--device", default="auto")
+
+
+def run(args) -> int:
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    from imavatar.data.synth import SynthConfig, generate
+    from imavatar.eval.evaluate import evaluate
+    from imavatar.eval.report import format_value, write_markdown, write_metrics_json
+    from imavatar.extract.avatar_mesh import bake_mesh, canonical_mesh, posed_trimesh
+    from imavatar.morphable.params import parse_expression, parse_pose
+    from imavatar.morphable.subject import resolve_subject
+    from imavatar.train.config import TrainConfig
+    from imavatar.train.model_io import load_trained_avatar, resolve_device
+    from imavatar.train.trainer import Trainer
+
+    from .eval import metrics_markdown
+
+    out = Path(args.out)
+    data, run_dir = out / "data", out / "run"
+    device = resolve_device(args.device)
+
+    print(f"[1/5] synthetic subject {args.subject} -> {data}")
+    if (data / "test" / "flame_params.json").is_file():
+        print("      (already there, reused)")
+    else:
+        cfg = SynthConfig(resolution=args.synth_res, train_frames=args.train_frames, test_frames=args.test_frames)
+        summary = generate(data, resolve_subject(args.subject), cfg, overwrite=True)
+        print(f"      {summary['splits']['train']['frames']} train + {summary['splits']['test']['frames']} test frames "
+              f"in {summary['seconds']:.1f} s")
+
+    print(f"[2/5] training ({args.iters} steps)" if args.iters else f"[2/5] training ({args.minutes:g} min)")
+    resume = (run_dir / "ckpt.pt").is_file()
+    trainer = Trainer(data, run_dir, TrainConfig(resolution=args.res), device=device, resume=resume)
+    trainer.run(iters=args.iters, minutes=None if args.iters else args.minutes)
+    ckpt = run_dir / "ckpt.pt"
+
+    print("[3/5] evaluation on the extrapolation test split")
+    trained = load_trained_avatar(ckpt, device)
+    metrics = evaluate(trained, data, "test", args.res, max_frames=args.eval_frames)
+    write_metrics_json(out / "metrics.json", metrics)
+    write_markdown(out / "metrics.md", metrics_markdown(metrics, f"demo: {args.subject}, step {trained.step}"))
+    print(f"      face PSNR {format_value(metrics['face']['psnr'])} dB, SSIM {format_value(metrics['face']['ssim'])}, "
+          f"normal error {format_value(metrics['normal_error_deg'])} deg, keypoints "
+          f"{format_value(metrics['keypoint_error_px'])} px -> {out / 'metrics.json'}")
+
+    print("[4/5] meshes")
+    avatar = trained.avatar
+    baked = bake_mesh(avatar, canonical_mesh(avatar, 128))
+    smile = avatar.condition(parse_expression(["0=2.0", "1=1.5"])[None].to(device),
+                             parse_pose(["jaw=0.3,0,0"])[None].to(device))
+    posed_trimesh(avatar, baked, avatar.canonical_condition()).export(out / "mesh_canonical.ply")
+    posed_trimesh(avatar, baked, smile).export(out / "mesh_expression.ply")
+    print(f"      {out / 'mesh_canonical.ply'}, {out / 'mesh_expression.ply'} ({len(baked.faces)} faces)")
+
+    print("[5/5] viewer screenshot")
+    view = [sys.executable, "-m", "viewer"]
+    shot = out / "viewer.png"
+    cmd = view + [str(ckpt), "--headless", "--view", "side", "--set", "expr0=2.0", "--set", "jaw_pitch=0.3",
+                  "--size", "1024x512", "--out", str(shot)]
+    result = subprocess.run(cmd, capture_output=True, text=True)
+    if result.returncode != 0:
+        print(f"      viewer screenshot failed: {result.stderr.strip().splitlines()[-1:]}")
+        return 1
+    print(f"      {shot}")
+    if os.environ.get("DISPLAY") and not args.no_viewer:
+        print("opening the viewer (close the window to finish)")
+        subprocess.run(view + [str(ckpt)])
+    else:
+        print(f"no display: open the viewer later with  imavatar-view {ckpt}")
+    return 0

@@ -1,0 +1,79 @@
+"""imavatar mesh: the avatar's mesh for any expression and pose."""
+from __future__ import annotations
+
+HELP = "extract the avatar's mesh (marching cubes) and pose it with the learned deformation"
+
+
+def add_arguments(parser) -> None:
+    parser.add_argument("checkpoint", help="RUN/ckpt.pt")
+    parser.add_argument("--out", required=True, help="mesh file (.ply, .obj, .glb); a folder with --sequence")
+    parser.add_argument("--expression", action="append", metavar="INDEX=VALUE", help="expression coefficient, repeatable")
+    parser.add_argument("--pose", action="append", metavar="JOINT=x,y,z", help="joint axis-angle (global|neck|jaw|eye_l|eye_r), repeatable")
+    parser.add_argument("--frame", type=int, help="take expression and pose of this frame of --data")
+    parser.add_argument("--data", help="dataset folder or flame_params.json sequence folder (with --frame/--sequence)")
+    parser.add_argument("--split", default="test")
+    parser.add_argument("--sequence", action="store_true", help="one mesh per frame of --data/--split")
+    parser.add_argument("--canonical", action="store_true", help="the canonical mesh (zero expression, jaw 0.2 rad)")
+    parser.add_argument("--res", type=int, default=256, help="marching-cubes grid resolution")
+    parser.add_argument("--device", default="auto")
+
+
+def run(args) -> int:
+    from pathlib import Path
+
+    import torch
+
+    from imavatar.errors import ImavatarError
+    from imavatar.extract.avatar_mesh import bake_mesh, canonical_mesh, posed_trimesh
+    from imavatar.morphable.params import parse_expression, parse_pose
+    from imavatar.train.model_io import load_trained_avatar, resolve_device
+
+    trained = load_trained_avatar(args.checkpoint, resolve_device(args.device))
+    avatar = trained.avatar
+    mesh = canonical_mesh(avatar, args.res, progress=True)
+    if args.canonical:
+        baked = bake_mesh(avatar, mesh)
+        mesh.visual.vertex_colors = baked.colors_uint8
+        _export(mesh, Path(args.out))
+        return 0
+    baked = bake_mesh(avatar, mesh)
+    if args.sequence or args.frame is not None:
+        if not args.data:
+            raise ImavatarError("--frame/--sequence need --data")
+        params = _sequence_params(args.data, args.split)
+        if args.sequence:
+            out = Path(args.out)
+            out.mkdir(parents=True, exist_ok=True)
+            for i, (e, p) in enumerate(params):
+                cond = avatar.condition(e[None].to(avatar.device), p[None].to(avatar.device))
+                _export(posed_trimesh(avatar, baked, cond), out / f"{i + 1:05d}.ply")
+            print(f"wrote {len(params)} meshes to {out}")
+            return 0
+        if not 0 <= args.frame < len(params):
+            raise ImavatarError(f"--frame {args.frame}: the sequence has frames 0..{len(params) - 1}")
+        expr, pose = params[args.frame]
+    else:
+        expr, pose = parse_expression(args.expression), parse_pose(args.pose)
+    cond = avatar.condition(expr[None].to(avatar.device, torch.float32), pose[None].to(avatar.device, torch.float32))
+    _export(posed_trimesh(avatar, baked, cond), Path(args.out))
+    return 0
+
+
+def _sequence_params(data: str, split: str):
+    import torch
+
+    from imavatar.data.locate import open_split
+
+    sp = open_split(data, split)
+    return [(torch.as_tensor(s.frames[f].expression), torch.as_tensor(s.frames[f].pose))
+            for s, f in (sp.frame(i) for i in range(len(sp)))]
+
+
+def _export(mesh, path) -> None:
+    from imavatar.errors import ImavatarError
+
+    if path.suffix.lower() not in (".ply", ".obj", ".glb"):
+        raise ImavatarError(f"--out {path}: expected a .ply, .obj or .glb file")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    mesh.export(path)
+    print(f"wrote {path} ({len(mesh.vertices)} vertices, {len(mesh.faces)} faces)")

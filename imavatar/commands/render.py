@@ -1,0 +1,72 @@
+"""imavatar render: implicit renders of an avatar driven by a parameter sequence."""
+from __future__ import annotations
+
+HELP = "render RGB and normal images for a sequence of expression/pose parameters (any subject's json)"
+
+
+def add_arguments(parser) -> None:
+    parser.add_argument("checkpoint", help="RUN/ckpt.pt")
+    parser.add_argument("--data", required=True, help="dataset folder, or a sequence folder with flame_params.json "
+                        "(another subject's parameters give cross-reenactment)")
+    parser.add_argument("--split", default="test")
+    parser.add_argument("--out", required=True, help="output folder (rgb/, normal/)")
+    parser.add_argument("--video", help="also write an mp4 (needs imageio-ffmpeg)")
+    parser.add_argument("--res", type=int, help="resolution (default: the training resolution)")
+    parser.add_argument("--own-camera", action="store_true",
+                        help="use the avatar's default camera instead of the sequence's cameras")
+    parser.add_argument("--tracer", default="fast", choices=["fast", "dense"])
+    parser.add_argument("--max-frames", type=int)
+    parser.add_argument("--device", default="auto")
+
+
+def run(args) -> int:
+    from pathlib import Path
+
+    import numpy as np
+    import torch
+    from PIL import Image
+    from tqdm import tqdm
+
+    from imavatar.data.camera import default_world_mat, intrinsics_matrix
+    from imavatar.data.locate import open_split
+    from imavatar.errors import ImavatarError
+    from imavatar.render.renderer import Renderer, render_image
+    from imavatar.train.checkpoint import load_checkpoint
+    from imavatar.train.model_io import load_trained_avatar, resolve_device
+    from imavatar.train.validation import normals_to_rgb, to_uint8
+
+    device = resolve_device(args.device)
+    trained = load_trained_avatar(args.checkpoint, device)
+    avatar = trained.avatar
+    state = load_checkpoint(args.checkpoint)
+    res = args.res or int(state["config"]["resolution"])
+    sp = open_split(args.data, args.split)
+    items = sp.items[: args.max_frames] if args.max_frames else sp.items
+    renderer = Renderer(avatar, args.tracer, trained.tracer)
+    out = Path(args.out)
+    (out / "rgb").mkdir(parents=True, exist_ok=True)
+    (out / "normal").mkdir(parents=True, exist_ok=True)
+    frames = []
+    own_intr = torch.tensor(state["intrinsics"], dtype=torch.float32)
+    for i, (s, f) in enumerate(tqdm(items, desc="render")):
+        seq = sp.sequences[s]
+        fr = seq.frames[f]
+        if args.own_camera:
+            world_mat, K = default_world_mat(), intrinsics_matrix(own_intr, res)
+        else:
+            world_mat = torch.as_tensor(fr.world_mat, dtype=torch.float32)
+            K = intrinsics_matrix(torch.as_tensor(seq.intrinsics, dtype=torch.float32), res)
+        cond = avatar.condition(torch.as_tensor(fr.expression)[None].to(device), torch.as_tensor(fr.pose)[None].to(device))
+        img = render_image(avatar, cond, world_mat, K, res, res, renderer=renderer)
+        rgb = to_uint8(img["rgb"])
+        Image.fromarray(rgb).save(out / "rgb" / f"{i + 1:05d}.png")
+        Image.fromarray(normals_to_rgb(img["normal"], img["mask"])).save(out / "normal" / f"{i + 1:05d}.png")
+        frames.append(np.concatenate([rgb, normals_to_rgb(img["normal"], img["mask"])], 1))
+    if args.video:
+        try:
+            import imageio.v2 as imageio
+            imageio.mimsave(args.video, frames, fps=25, macro_block_size=1)
+        except (ImportError, RuntimeError, ValueError) as err:
+            raise ImavatarError(f"--video {args.video}: could not write an mp4 ({err}); install imageio-ffmpeg") from None
+    print(f"rendered {len(items)} frames to {out}")
+    return 0
