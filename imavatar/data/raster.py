@@ -1,0 +1,205 @@
+"""Ground-truth renderer of the synthetic benchmark: a vertex-coloured mesh, offscreen OpenGL (EGL).
+
+One draw at `supersample` x the output size (odd) gives both
+  - the image: Lambertian shading of the interpolated normal under fixed lights,
+    box-filtered over the s x s samples of each pixel, composited on white;
+  - the geometry at the pixel centres (the central sample of each s x s block):
+    mask (silhouette), camera-frame normals and z-distance.
+The camera follows docs/conventions.md (world_mat world -> OpenGL-like camera, K with K00 < 0).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..errors import ImavatarError
+
+_VERTEX = """
+#version 330
+uniform mat4 proj;
+in vec3 in_pos;     // camera coordinates
+in vec3 in_normal;  // camera frame
+in vec3 in_color;
+out vec3 v_pos;
+out vec3 v_normal;
+out vec3 v_color;
+void main() {
+    v_pos = in_pos;
+    v_normal = in_normal;
+    v_color = in_color;
+    gl_Position = proj * vec4(in_pos, 1.0);
+}
+"""
+
+_FRAGMENT = """
+#version 330
+const int MAX_LIGHTS = 4;
+uniform vec3 light_dir[MAX_LIGHTS];   // unit, camera frame, towards the light
+uniform float light_power[MAX_LIGHTS];
+uniform float ambient;
+in vec3 v_pos;
+in vec3 v_normal;
+in vec3 v_color;
+layout(location = 0) out vec4 out_color;
+layout(location = 1) out vec4 out_geom;  // normal xyz, z-distance
+void main() {
+    vec3 n = normalize(v_normal);
+    // the side of the surface that faces the camera is the one we see
+    if (!gl_FrontFacing) n = -n;
+    float shade = ambient;
+    for (int i = 0; i < MAX_LIGHTS; ++i) shade += light_power[i] * max(dot(n, light_dir[i]), 0.0);
+    out_color = vec4(clamp(v_color * shade, 0.0, 1.0), 1.0);
+    out_geom = vec4(n, -v_pos.z);
+}
+"""
+
+
+@dataclass
+class Lights:
+    """Directional lights fixed in the camera frame (x right, y up, z towards the viewer)."""
+
+    directions: np.ndarray = field(default_factory=lambda: np.array(
+        [[-0.45, 0.55, 1.0], [0.7, 0.1, 0.6], [0.0, -0.6, 0.8]], dtype=np.float64))  # [L, 3]
+    powers: np.ndarray = field(default_factory=lambda: np.array([0.75, 0.3, 0.15]))  # [L]
+    ambient: float = 0.2
+
+
+@dataclass
+class RenderOutput:
+    rgb: np.ndarray  # [H, W, 3] float32 in [0, 1], anti-aliased, white background
+    mask: np.ndarray  # [H, W] bool, silhouette at the pixel centres
+    normal: np.ndarray  # [H, W, 3] float32 unit camera-frame normals facing the camera, 0 outside
+    depth: np.ndarray  # [H, W] float32 z-distance (-Z_cam > 0), 0 outside
+
+
+def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Area-weighted vertex normals [V, 3] of a triangle mesh (vertices [V, 3], faces [F, 3])."""
+    v = vertices.astype(np.float64)
+    tri = v[faces]
+    fn = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])  # length = 2 x area
+    corner = faces.reshape(-1)  # every face adds its normal to its three vertices
+    vn = np.stack([np.bincount(corner, np.repeat(fn[:, c], 3), minlength=len(v)) for c in range(3)], 1)
+    norm = np.linalg.norm(vn, axis=1, keepdims=True)
+    return (vn / np.maximum(norm, 1e-12)).astype(np.float32)
+
+
+def projection_matrix(K: np.ndarray, H: int, W: int, near: float, far: float) -> np.ndarray:
+    """OpenGL clip matrix [4, 4] for camera coordinates (looking down -z) and pixel intrinsics K.
+
+    Pixel u = K00 X/Z + cx (K00 < 0) maps to x_ndc = 2u/W - 1; v (down) maps to
+    y_ndc = 1 - 2v/H; w_clip = -Z.
+    """
+    P = np.zeros((4, 4))
+    P[0, 0] = -2.0 * K[0, 0] / W
+    P[0, 2] = 1.0 - 2.0 * K[0, 2] / W
+    P[1, 1] = 2.0 * K[1, 1] / H
+    P[1, 2] = 2.0 * K[1, 2] / H - 1.0
+    P[2, 2] = -(far + near) / (far - near)
+    P[2, 3] = -2.0 * far * near / (far - near)
+    P[3, 2] = -1.0
+    return P
+
+
+class MeshRasterizer:
+    """Renders meshes at (H, W); keeps one EGL context, program and framebuffer."""
+
+    def __init__(self, size: int | tuple[int, int], supersample: int = 3, lights: Lights | None = None,
+                 near: float = 0.1, far: float = 100.0):
+        self.H, self.W = (size, size) if isinstance(size, int) else (int(size[0]), int(size[1]))
+        if supersample < 1 or supersample % 2 == 0:
+            raise ImavatarError(f"renderer: supersample must be an odd integer >= 1 (so a sample sits at each "
+                                f"pixel centre), got {supersample}")
+        self.s = supersample
+        self.near, self.far = near, far
+        try:
+            import moderngl
+            self.ctx = moderngl.create_context(standalone=True, backend="egl")
+        except Exception as err:  # the driver's own exception types vary
+            raise ImavatarError(f"renderer: cannot create an offscreen OpenGL context (EGL): {err}") from None
+        self.prog = self.ctx.program(vertex_shader=_VERTEX, fragment_shader=_FRAGMENT)
+        lights = lights or Lights()
+        self._set_lights(lights)
+        sH, sW = self.H * self.s, self.W * self.s
+        self.color_tex = self.ctx.texture((sW, sH), 4, dtype="f4")
+        self.geom_tex = self.ctx.texture((sW, sH), 4, dtype="f4")
+        self.depth_rb = self.ctx.depth_renderbuffer((sW, sH))
+        self.fbo = self.ctx.framebuffer(color_attachments=[self.color_tex, self.geom_tex],
+                                        depth_attachment=self.depth_rb)
+        self._vbo = self._ibo = self._vao = None
+        self._shape = None
+
+    def _set_lights(self, lights: Lights) -> None:
+        d = np.asarray(lights.directions, dtype=np.float64)
+        p = np.asarray(lights.powers, dtype=np.float64)
+        if d.ndim != 2 or d.shape[1] != 3 or len(d) > 4 or len(p) != len(d):
+            raise ImavatarError("renderer: lights must be up to 4 directions [L, 3] with L powers")
+        d = d / np.linalg.norm(d, axis=1, keepdims=True)
+        dirs = np.zeros((4, 3), dtype=np.float32)
+        powers = np.zeros(4, dtype=np.float32)
+        dirs[:len(d)], powers[:len(p)] = d, p
+        self.prog["light_dir"].write(dirs.tobytes())
+        self.prog["light_power"].write(powers.tobytes())
+        self.prog["ambient"].value = float(lights.ambient)
+
+    def _buffers(self, n_verts: int, faces: np.ndarray) -> None:
+        key = (n_verts, faces.shape[0], hash(faces.tobytes()))
+        if self._shape == key:
+            return
+        for obj in (self._vao, self._vbo, self._ibo):
+            if obj is not None:
+                obj.release()
+        self._vbo = self.ctx.buffer(reserve=n_verts * 9 * 4)
+        self._ibo = self.ctx.buffer(np.ascontiguousarray(faces, dtype=np.int32).tobytes())
+        self._vao = self.ctx.vertex_array(self.prog, [(self._vbo, "3f 3f 3f", "in_pos", "in_normal", "in_color")],
+                                          index_buffer=self._ibo, index_element_size=4)
+        self._shape = key
+
+    def render(self, vertices: np.ndarray, faces: np.ndarray, colors: np.ndarray, world_mat: np.ndarray,
+               K: np.ndarray) -> RenderOutput:
+        """vertices [V, 3] world, faces [F, 3], colors [V, 3] in [0, 1], world_mat [3, 4],
+        K [3, 3] in pixels of the output size."""
+        vertices = np.asarray(vertices, dtype=np.float64)
+        faces = np.asarray(faces, dtype=np.int64)
+        R, t = np.asarray(world_mat, np.float64)[:3, :3], np.asarray(world_mat, np.float64)[:3, 3]
+        cam = vertices @ R.T + t
+        normals = vertex_normals(vertices, faces).astype(np.float64) @ R.T
+        data = np.concatenate([cam, normals, np.asarray(colors, np.float64)], 1).astype(np.float32)
+        self._buffers(len(vertices), faces)
+        self._vbo.write(data.tobytes())
+        P = projection_matrix(np.asarray(K, np.float64), self.H, self.W, self.near, self.far)
+        self.prog["proj"].write(P.T.astype(np.float32).tobytes())  # GL matrices are column-major
+
+        self.fbo.use()
+        self.fbo.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
+        self.ctx.enable(self.ctx.DEPTH_TEST)
+        self.ctx.disable(self.ctx.CULL_FACE)
+        self._vao.render()
+        s, H, W = self.s, self.H, self.W
+        color = self._read(self.color_tex)  # [sH, sW, 4], premultiplied (background 0)
+        geom = self._read(self.geom_tex)
+
+        avg = color.reshape(H, s, W, s, 4).mean(axis=(1, 3))
+        rgb = avg[..., :3] + (1.0 - avg[..., 3:4])  # composite on white
+        centre = geom[s // 2::s, s // 2::s]
+        mask = color[s // 2::s, s // 2::s, 3] > 0.5
+        normal = np.where(mask[..., None], centre[..., :3], 0.0)
+        depth = np.where(mask, centre[..., 3], 0.0)
+        return RenderOutput(rgb=np.clip(rgb, 0, 1).astype(np.float32), mask=mask,
+                            normal=normal.astype(np.float32), depth=depth.astype(np.float32))
+
+    def _read(self, tex) -> np.ndarray:
+        sW, sH = tex.size
+        arr = np.frombuffer(tex.read(), dtype=np.float32).reshape(sH, sW, 4)
+        return arr[::-1]  # GL rows start at the bottom; images start at the top
+
+    def close(self) -> None:
+        if getattr(self, "ctx", None) is not None:
+            self.ctx.release()
+            self.ctx = None
+
+    def __enter__(self) -> "MeshRasterizer":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()

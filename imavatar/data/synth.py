@@ -1,0 +1,159 @@
+"""The synthetic benchmark: a morphable head rendered along train/test trajectories.
+
+    <out>/train/  speech-like sequence (mild expressions, small jaw and neck motion)
+    <out>/test/   stronger expressions, jaw and neck beyond the training range, + mesh/<k>.ply
+
+Each is a sequence in the authors' format (format.py) with GT normal/<k>.png and
+depth/<k>.npy, and per frame the extra keys expression_norm, jaw_magnitude and
+neck_magnitude. The same seed gives the same bytes on the same machine.
+"""
+from __future__ import annotations
+
+import shutil
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from ..errors import ImavatarError
+from ..morphable.head import MorphableHead
+from ..morphable.spec import HeadSpec
+from . import images as io
+from .camera import DEFAULT_DISTANCE, default_world_mat, intrinsics_matrix, pixels_to_keypoints, project
+from .format import Frame, Sequence, bbox_from_keypoints, write_sequence
+from .raster import MeshRasterizer
+from .trajectory import MotionConfig, extrapolation_trajectory, magnitudes, train_trajectory
+
+MARKER = "synthetic"  # top-level json key that marks a folder written by this generator
+
+
+@dataclass
+class SynthConfig:
+    resolution: int = 128
+    train_frames: int = 300
+    test_frames: int = 60
+    seed: int = 0
+    supersample: int = 3  # odd; s x s samples per pixel for anti-aliasing
+    fill: float = 0.75  # fraction of the frame the rest-pose head (+ neck) spans
+    bbox_margin: float = 0.1  # bbox = keypoint box grown by this fraction per side
+    chunk: int = 32  # frames posed per batch
+    motion: MotionConfig = field(default_factory=MotionConfig)
+
+
+def synthetic_intrinsics(vertices: np.ndarray, fill: float, distance: float = DEFAULT_DISTANCE) -> np.ndarray:
+    """Normalised intrinsics [4] of a centred camera at `distance` framing the rest mesh [V, 3].
+
+    f/S is chosen so the larger of the mesh's width and height spans `fill` of the frame,
+    but never so large that a vertex leaves the central 96% of it.
+    """
+    ext = vertices[:, :2].max(0) - vertices[:, :2].min(0)
+    f = fill * distance / max(float(ext.max()), 1e-6)
+    f = min(f, 0.48 * distance / max(float(np.abs(vertices[:, :2]).max()), 1e-6))
+    return np.array([-f, f, 0.5, 0.5], dtype=np.float32)
+
+
+def _prepare_dir(path: Path, overwrite: bool) -> None:
+    if path.exists() and any(path.iterdir()):
+        if not overwrite:
+            raise ImavatarError(f"{path}: folder exists and is not empty (pass --overwrite to replace it)")
+        import json
+        meta = path / "flame_params.json"
+        try:
+            ours = MARKER in json.loads(meta.read_text())
+        except (OSError, ValueError):
+            ours = False
+        if not ours:
+            raise ImavatarError(f"{path}: refusing to overwrite a folder that this generator did not write")
+        shutil.rmtree(path)
+    path.mkdir(parents=True, exist_ok=True)
+
+
+def _write_ply(path: Path, vertices: np.ndarray, faces: np.ndarray) -> None:
+    import trimesh
+    mesh = trimesh.Trimesh(vertices=vertices.astype(np.float64), faces=faces, process=False)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_bytes(mesh.export(file_type="ply", encoding="binary"))
+
+
+def render_sequence(seq_dir: Path, head: MorphableHead, expression: np.ndarray, pose: np.ndarray,
+                    intrinsics: np.ndarray, rasterizer: MeshRasterizer, cfg: SynthConfig, meta: dict,
+                    write_meshes: bool, progress: bool = True) -> Sequence:
+    """Pose, render and write every frame of one sequence; -> the written Sequence."""
+    from tqdm import tqdm
+
+    n, S = len(expression), cfg.resolution
+    world_mat = default_world_mat()
+    K = intrinsics_matrix(torch.from_numpy(intrinsics), S)
+    faces = head.faces.numpy()
+    colors = head.colors.numpy()
+    mags = magnitudes(expression, pose)
+    frames: list[Frame] = []
+    bar = tqdm(total=n, desc=f"rendering {seq_dir.name}", disable=not progress, leave=False)
+    for start in range(0, n, cfg.chunk):
+        stop = min(start + cfg.chunk, n)
+        with torch.no_grad():
+            out = head(torch.from_numpy(expression[start:stop]), torch.from_numpy(pose[start:stop]))
+            B = stop - start
+            uv = project(out.landmarks, world_mat.expand(B, -1, -1), K.expand(B, -1, -1))
+            kps = pixels_to_keypoints(uv, S, S).numpy()
+        verts = out.vertices.numpy()
+        for b in range(B):
+            i = start + b
+            k = i + 1  # 1-indexed file names
+            r = rasterizer.render(verts[b], faces, colors, world_mat.numpy(), K.numpy())
+            io.write_png(seq_dir / "image" / f"{k}.png", io.to_uint8(r.rgb))
+            io.write_png(seq_dir / "mask" / f"{k}.png", r.mask.astype(np.uint8) * 255)
+            io.write_png(seq_dir / "normal" / f"{k}.png", io.encode_normals(r.normal, r.mask))
+            (seq_dir / "depth").mkdir(exist_ok=True)
+            np.save(seq_dir / "depth" / f"{k}.npy", r.depth)
+            if write_meshes:
+                _write_ply(seq_dir / "mesh" / f"{k}.ply", verts[b], faces)
+            frames.append(Frame(
+                file_path=f"./image/{k}", world_mat=world_mat.numpy(), expression=expression[i],
+                pose=pose[i], bbox=bbox_from_keypoints(kps[b], cfg.bbox_margin),
+                flame_keypoints=kps[b].astype(np.float32),
+                extra={key: float(v[i]) for key, v in mags.items()}))
+            bar.update(1)
+    bar.close()
+    seq = Sequence(root=seq_dir, frames=frames, intrinsics=intrinsics, shape_params=np.zeros(100, np.float32),
+                   extra={MARKER: meta}, resolution=(S, S))
+    write_sequence(seq)
+    return seq
+
+
+def generate(out_dir: str | Path, spec: HeadSpec, cfg: SynthConfig | None = None, overwrite: bool = False,
+             progress: bool = True) -> dict:
+    """Write <out_dir>/train and <out_dir>/test; -> a summary (paths, ranges, seconds)."""
+    cfg = cfg or SynthConfig()
+    if cfg.resolution < 8:
+        raise ImavatarError(f"synth: --res must be >= 8 pixels, got {cfg.resolution}")
+    if cfg.train_frames < 1 or cfg.test_frames < 1:
+        raise ImavatarError(f"synth: need at least one train and one test frame, got "
+                            f"{cfg.train_frames} and {cfg.test_frames}")
+    t0 = time.perf_counter()
+    out = Path(out_dir)
+    head = MorphableHead(spec).float()
+    with torch.no_grad():
+        rest = head(*head.zeros(1)).vertices[0].numpy()
+    intrinsics = synthetic_intrinsics(rest, cfg.fill)
+    motions = {
+        "train": train_trajectory(cfg.train_frames, np.random.default_rng([cfg.seed, 0]), cfg.motion),
+        "test": extrapolation_trajectory(cfg.test_frames, np.random.default_rng([cfg.seed, 1]), cfg.motion),
+    }
+    summary: dict = {"out": str(out), "subject": spec.name, "splits": {}}
+    for name in motions:  # refuse before writing anything
+        _prepare_dir(out / name, overwrite)
+    with MeshRasterizer(cfg.resolution, supersample=cfg.supersample) as rasterizer:
+        for name, (expr, pose) in motions.items():
+            seq_dir = out / name
+            meta = {"split": name, "subject": spec.name, "seed": cfg.seed, "resolution": cfg.resolution,
+                    "supersample": cfg.supersample, "motion": cfg.motion.to_json()}
+            render_sequence(seq_dir, head, expr, pose, intrinsics, rasterizer, cfg, meta,
+                            write_meshes=name == "test", progress=progress)
+            mags = magnitudes(expr, pose)
+            summary["splits"][name] = {"path": str(seq_dir), "frames": len(expr),
+                                       **{k: [float(v.min()), float(v.max())] for k, v in mags.items()}}
+    summary["seconds"] = time.perf_counter() - t0
+    return summary
