@@ -35,7 +35,7 @@ class MorphableHead(nn.Module):
         super().__init__()
         self.spec = spec
         self.scale = float(scale)
-        f = lambda a: torch.as_tensor(np.asarray(a), dtype=torch.float32)  # noqa: E731
+        f = lambda a: torch.tensor(np.array(a), dtype=torch.float32)  # noqa: E731  (copies: specs may be read-only)
         self.register_buffer("v_template", f(spec.v_template) * self.scale)  # [V, 3]
         self.register_buffer("expr_dirs", f(spec.expr_dirs) * self.scale)  # [V, 50, 3]
         self.register_buffer("pose_dirs", f(spec.pose_dirs) * self.scale)  # [V, 36, 3]

@@ -133,10 +133,11 @@ class Trainer:
     def rollback(self) -> None:
         """Back to the last checkpoint with half the learning rate."""
         state = load_checkpoint(self.ckpt_path)
-        step = self.step
+        step, guard, lr_scale = self.step, self.guard.state_dict(), self.lr_scale
         self._load_state(state)
         self.step = step  # keep drawing new batches instead of replaying the failing ones
-        self.lr_scale *= self.guard.lr_factor
+        self.guard.load_state_dict(guard)
+        self.lr_scale = lr_scale * self.guard.lr_factor
         self.guard.rolled_back()
         tqdm.write(f"step {step}: {self.guard.max_consecutive} non-finite steps in a row; rolled back to the "
                    f"last checkpoint, learning rate x{self.lr_scale:g}")

@@ -1,0 +1,90 @@
+"""Training really trains (tiny), resumes exactly, and fails clearly on bad input."""
+import subprocess
+import sys
+
+import pytest
+import torch
+import trimesh
+
+from imavatar.errors import ImavatarError
+from imavatar.train.config import TrainConfig
+from imavatar.train.model_io import load_trained_avatar
+from imavatar.train.trainer import Trainer
+
+
+def tiny_config(**kw) -> TrainConfig:
+    base = dict(resolution=32, rays=256, val_every=1000, ckpt_every=5, mesh_refresh_every=10,
+                eikonal_points=128, lr=1e-3)
+    base.update(kw)
+    return TrainConfig(**base)
+
+
+def params_of(trainer) -> torch.Tensor:
+    return torch.cat([p.detach().flatten() for p in trainer.avatar.parameters()])
+
+
+def test_tiny_training_lowers_the_loss_and_writes_a_loadable_checkpoint(tiny_dataset, tmp_path):
+    trainer = Trainer(tiny_dataset, tmp_path / "run", tiny_config(), progress=False)
+    first = [trainer.train_step()["total"] for _ in range(3)]
+    trainer.run(iters=36)
+    last = [trainer.train_step()["total"] for _ in range(3)]
+    assert sum(last) < 0.8 * sum(first), (first, last)
+    trained = load_trained_avatar(tmp_path / "run" / "ckpt.pt")
+    assert trained.step == 36
+    assert trained.train_expression.shape == (12, 50)
+    assert (tmp_path / "run" / "scalars.csv").is_file() and (tmp_path / "run" / "val").is_dir()
+
+
+def test_resume_matches_an_uninterrupted_run(tiny_dataset, tmp_path):
+    straight = Trainer(tiny_dataset, tmp_path / "a", tiny_config(), progress=False)
+    straight.run(iters=14)
+    part = Trainer(tiny_dataset, tmp_path / "b", tiny_config(), progress=False)
+    part.run(iters=7)
+    resumed = Trainer(tiny_dataset, tmp_path / "b", resume=True, progress=False)
+    assert resumed.step == 7
+    resumed.run(iters=14)
+    assert resumed.step == 14
+    assert torch.allclose(params_of(straight), params_of(resumed), atol=1e-6)
+
+
+def test_nan_steps_are_skipped_and_rolled_back(tiny_dataset, tmp_path, monkeypatch):
+    monkeypatch.setenv("IMAVATAR_TEST_NAN_STEPS", "2,3,4,5,6,7")
+    trainer = Trainer(tiny_dataset, tmp_path / "run", tiny_config(), progress=False)
+    trainer.run(iters=12)
+    assert trainer.guard.skipped == 6 and trainer.guard.rollbacks == 1
+    assert trainer.lr_scale == pytest.approx(0.5)
+    assert all(torch.isfinite(p).all() for p in trainer.avatar.parameters())
+
+
+def test_sphere_initialised_model_gives_a_watertight_mesh(tiny_dataset, tmp_path):
+    trainer = Trainer(tiny_dataset, tmp_path / "run", tiny_config(), progress=False)
+    trainer.run(iters=1)
+    out = tmp_path / "mesh.ply"
+    res = subprocess.run([sys.executable, "-m", "imavatar", "mesh", str(tmp_path / "run" / "ckpt.pt"), "--out", str(out),
+                          "--res", "48", "--expression", "0=2", "--device", "cpu"], capture_output=True, text=True)
+    assert res.returncode == 0, res.stderr
+    mesh = trimesh.load(out, process=False)
+    assert mesh.is_watertight and len(mesh.faces) > 100
+
+
+def test_bad_inputs_give_clear_errors(tiny_dataset, tmp_path):
+    with pytest.raises(ImavatarError, match="dataset folder not found"):
+        Trainer(tmp_path / "nowhere", tmp_path / "run", tiny_config(), progress=False)
+    with pytest.raises(ImavatarError, match="no checkpoint"):
+        Trainer(tiny_dataset, tmp_path / "fresh", resume=True, progress=False)
+    Trainer(tiny_dataset, tmp_path / "run", tiny_config(), progress=False).run(iters=1)
+    with pytest.raises(ImavatarError, match="exists"):
+        Trainer(tiny_dataset, tmp_path / "run", tiny_config(), progress=False)
+    with pytest.raises(ImavatarError, match="--tracer"):
+        Trainer(tiny_dataset, tmp_path / "x", tiny_config(tracer="magic"), progress=False)
+    # a checkpoint whose weights belong to another model configuration
+    from imavatar.train.checkpoint import load_checkpoint, save_checkpoint
+    state = load_checkpoint(tmp_path / "run" / "ckpt.pt")
+    state["fields"]["geometry"]["hidden"] = 7
+    save_checkpoint(tmp_path / "other.pt", state)
+    with pytest.raises(ImavatarError, match="do not fit"):
+        load_trained_avatar(tmp_path / "other.pt")
+    (tmp_path / "junk.pt").write_bytes(b"junk")
+    res = subprocess.run([sys.executable, "-m", "imavatar", "eval", str(tmp_path / "junk.pt"), "--data",
+                          str(tiny_dataset), "--out", str(tmp_path / "m.json")], capture_output=True, text=True)
+    assert res.returncode == 2 and "junk.pt" in res.stderr and "Traceback" not in res.stderr
