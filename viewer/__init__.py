@@ -1,0 +1,15 @@
+"""`imavatar-view`: an interactive and headless viewer for morphable head avatars.
+
+Modules, each importing only the ones before it:
+  params, camera, geometry, shading   slider state by name, orbit camera in the data's
+                                      convention, mesh helpers, lighting constants (numpy)
+  distribution, sequence              training histograms; flame_params.json playback
+  source, checkpoint, render_worker   where an avatar comes from: the ground-truth head or a
+                                      trained checkpoint (its implicit renders in a child process)
+  raster                              slow CPU reference rasteriser (test oracle; the ground-truth
+                                      source's labelled stand-in for the implicit view)
+  shaders, renderer                   the one GPU render path, into an offscreen framebuffer
+  implicit                            progressive off-thread implicit renders (state machine)
+  output                              screenshots, recordings, posed-mesh export
+  headless, ui, window, app           the two surfaces (EGL / GLFW window) and the command line
+"""

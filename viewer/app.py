@@ -1,0 +1,116 @@
+"""`imavatar-view`: command line of the viewer (window by default, --headless for scripts)."""
+from __future__ import annotations
+
+import argparse
+import sys
+
+from imavatar.errors import ImavatarError
+
+DESCRIPTION = """View and drive a head avatar: a checkpoint from `imavatar train`, or the ground-truth
+morphable head itself (builtin:K, a FLAME model with --flame, or a head spec .npz).
+Parameter names for --set: expr0..expr49, head_/neck_/jaw_/eye_l_/eye_r_/eyes_ + pitch/yaw/roll
+(radians, axis-angle components about x/y/z). --camera yaw,pitch,dist is in degrees, degrees, units."""
+
+
+def _size(text: str) -> tuple[int, int]:
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected WIDTHxHEIGHT like 512x512, got '{text}'") from None
+    if w <= 0 or h <= 0:
+        raise argparse.ArgumentTypeError(f"width and height must be positive, got '{text}'")
+    return w, h
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from .renderer import IMPLICIT_CHANNELS, VIEWS
+
+    p = argparse.ArgumentParser(prog="imavatar-view", description=DESCRIPTION,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("src", nargs="?", default=None,
+                   help="checkpoint path, builtin:K, FLAME .pkl/.npz or head spec .npz (default builtin:0)")
+    p.add_argument("--flame", metavar="PKL", help="view the ground-truth head of this FLAME model")
+    p.add_argument("--headless", action="store_true", help="render to files without a window (EGL)")
+    p.add_argument("--view", choices=VIEWS, default="mesh", help="what to show (default mesh)")
+    p.add_argument("--set", action="append", default=[], metavar="NAME=VALUE", help="set a slider (repeatable)")
+    p.add_argument("--camera", metavar="YAW,PITCH,DIST", help="orbit camera (default 0,0,4: the data's camera)")
+    p.add_argument("--size", type=_size, default=None, metavar="WxH",
+                   help="image size (headless default 512x512) or window size (default 1280x720)")
+    p.add_argument("--out", help="headless: output .png (one state), or folder / .mp4 (--script, --sequence)")
+    p.add_argument("--script", metavar="JSON", help="headless: render a list of slider states")
+    p.add_argument("--sequence", metavar="JSON", help="a flame_params.json (or its folder) to play / render")
+    p.add_argument("--distribution", metavar="JSON",
+                   help="a flame_params.json whose frames give the slider histograms (when the source has none)")
+    p.add_argument("--fps", type=float, default=25.0, help="sequence playback and recording rate (default 25)")
+    p.add_argument("--samples", type=int, default=0, help="multisampling of the mesh view (default 0, off)")
+    p.add_argument("--implicit-res", type=int, default=128, help="full resolution of the implicit view (default 128)")
+    p.add_argument("--mesh-res", type=int, default=64,
+                   help="checkpoints: marching-cubes grid of the viewer's mesh (default 64; 128 is finer and slower)")
+    p.add_argument("--implicit-channel", choices=IMPLICIT_CHANNELS, default="rgb", help="implicit view shows rgb or normals")
+    p.add_argument("--out-dir", default=".", help="window: folder for screenshots, recordings and exported meshes")
+    p.add_argument("--status-file", help=argparse.SUPPRESS)  # window: JSON of widget values and rects (tests)
+    return p
+
+
+def _check_numbers(args) -> None:
+    if args.samples < 0 or args.samples > 16:
+        raise ImavatarError(f"--samples: expected 0..16, got {args.samples}")
+    if args.implicit_res < 8 or args.implicit_res > 2048:
+        raise ImavatarError(f"--implicit-res: expected 8..2048, got {args.implicit_res}")
+    if args.mesh_res < 16 or args.mesh_res > 512:
+        raise ImavatarError(f"--mesh-res: expected 16..512, got {args.mesh_res}")
+    if not args.fps > 0:
+        raise ImavatarError(f"--fps: expected a positive rate, got {args.fps}")
+
+
+def limit_torch_threads() -> None:
+    """The viewer's own torch work is tiny (bone transforms of a 5-joint proxy, the reference
+    raster); a thread pool only adds latency there (12 ms instead of 1 ms per state on a busy
+    2-core machine). Heavy implicit renders run in their own process with their own setting."""
+    import torch
+
+    torch.set_num_threads(1)
+
+
+def run(args) -> int:
+    from .camera import framing_focal, parse_camera
+    from .distribution import distribution_from_sequence
+    from .params import AvatarState, apply_sets, parse_sets
+    from .source import open_source
+
+    _check_numbers(args)
+    limit_torch_threads()
+    sets = parse_sets(args.set)  # before loading anything: a typo fails fast
+    camera = parse_camera(args.camera)
+    source = open_source(args.src, args.flame, args.mesh_res)
+    try:
+        camera.focal = framing_focal(source.mesh().vertices)
+        base = apply_sets(AvatarState(), sets)
+        distribution = distribution_from_sequence(args.distribution) if args.distribution else source.training_distribution()
+        if args.headless:
+            from .headless import run_headless
+
+            args.size = args.size or (512, 512)
+            return run_headless(args, source, base, camera, sets)
+        from .window import run_window
+
+        args.size = args.size or (1280, 720)
+        return run_window(args, source, base, camera, distribution)
+    finally:
+        source.close()
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return int(run(args) or 0)
+    except ImavatarError as err:
+        print(f"imavatar-view: error: {err}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("imavatar-view: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
