@@ -40,6 +40,8 @@ class TrainConfig:
     """'fast' (mesh-seeded correspondences) or 'dense' (the reference ray marcher)"""
     mesh_refresh_every: int = 100
     """steps between coarse-mesh refreshes of the fast path"""
+    mesh_resolution: int = 64
+    """marching-cubes grid of the fast path's coarse mesh"""
     latent_dim: int = 0
     """per-frame latent code length for the geometry (0 = none)"""
     refine_pose: bool = False

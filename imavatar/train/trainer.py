@@ -79,7 +79,8 @@ class Trainer:
             self.spec, self.subject = training_subject(split, subject, flame)
         self.avatar = build_avatar(self.spec, cfg.preset, cfg.latent_dim, self.device)
         self.codes = FrameCodes(len(self.dataset), cfg.latent_dim, cfg.refine_pose).to(self.device)
-        self.renderer = Renderer(self.avatar, cfg.tracer, TracerConfig(mesh_refresh_every=cfg.mesh_refresh_every))
+        self.renderer = Renderer(self.avatar, cfg.tracer, TracerConfig(mesh_refresh_every=cfg.mesh_refresh_every,
+                                                                                mesh_resolution=cfg.mesh_resolution))
         self.optimizer = torch.optim.Adam(self.trainable_parameters(), lr=cfg.lr)
         self.pseudo_gt = NearestVertexLookup.from_head(self.avatar.head, cfg.flame_max_distance)
         self.guard = DivergenceGuard()

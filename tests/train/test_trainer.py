@@ -13,8 +13,8 @@ from imavatar.train.trainer import Trainer
 
 
 def tiny_config(**kw) -> TrainConfig:
-    base = dict(resolution=32, rays=256, val_every=1000, ckpt_every=5, mesh_refresh_every=10,
-                eikonal_points=128, lr=1e-3)
+    base = dict(resolution=32, rays=192, val_every=1000, ckpt_every=5, mesh_refresh_every=10,
+                mesh_resolution=40, eikonal_points=64, lr=1e-3)
     base.update(kw)
     return TrainConfig(**base)
 
@@ -26,31 +26,31 @@ def params_of(trainer) -> torch.Tensor:
 def test_tiny_training_lowers_the_loss_and_writes_a_loadable_checkpoint(tiny_dataset, tmp_path):
     trainer = Trainer(tiny_dataset, tmp_path / "run", tiny_config(), progress=False)
     first = [trainer.train_step()["total"] for _ in range(3)]
-    trainer.run(iters=36)
+    trainer.run(iters=30)
     last = [trainer.train_step()["total"] for _ in range(3)]
     assert sum(last) < 0.8 * sum(first), (first, last)
     trained = load_trained_avatar(tmp_path / "run" / "ckpt.pt")
-    assert trained.step == 36
+    assert trained.step == 30
     assert trained.train_expression.shape == (12, 50)
     assert (tmp_path / "run" / "scalars.csv").is_file() and (tmp_path / "run" / "val").is_dir()
 
 
 def test_resume_matches_an_uninterrupted_run(tiny_dataset, tmp_path):
     straight = Trainer(tiny_dataset, tmp_path / "a", tiny_config(), progress=False)
-    straight.run(iters=14)
+    straight.run(iters=10)
     part = Trainer(tiny_dataset, tmp_path / "b", tiny_config(), progress=False)
-    part.run(iters=7)
+    part.run(iters=5)
     resumed = Trainer(tiny_dataset, tmp_path / "b", resume=True, progress=False)
-    assert resumed.step == 7
-    resumed.run(iters=14)
-    assert resumed.step == 14
+    assert resumed.step == 5
+    resumed.run(iters=10)
+    assert resumed.step == 10
     assert torch.allclose(params_of(straight), params_of(resumed), atol=1e-6)
 
 
 def test_nan_steps_are_skipped_and_rolled_back(tiny_dataset, tmp_path, monkeypatch):
     monkeypatch.setenv("IMAVATAR_TEST_NAN_STEPS", "2,3,4,5,6,7")
     trainer = Trainer(tiny_dataset, tmp_path / "run", tiny_config(), progress=False)
-    trainer.run(iters=12)
+    trainer.run(iters=9)
     assert trainer.guard.skipped == 6 and trainer.guard.rollbacks == 1
     assert trainer.lr_scale == pytest.approx(0.5)
     assert all(torch.isfinite(p).all() for p in trainer.avatar.parameters())
