@@ -22,9 +22,11 @@ class DivergenceGuard:
     skipped: int = 0
     rollbacks: int = 0
 
-    def check(self, loss: torch.Tensor, params) -> bool:
-        """Call after backward(); True = the step may be applied."""
-        ok = bool(torch.isfinite(loss)) and grads_finite(params)
+    def check(self, loss: torch.Tensor, params, agree=lambda ok: ok) -> bool:
+        """Call after backward(); True = the step may be applied.
+
+        agree: combines the verdicts of data-parallel ranks so all of them skip together."""
+        ok = agree(bool(torch.isfinite(loss)) and grads_finite(params))
         if ok:
             self.consecutive = 0
         else:

@@ -19,7 +19,7 @@ from tqdm import tqdm
 
 from ..data.dataset import FrameDataset
 from ..data.locate import open_split, subject_of
-from ..data.rays import sample_rays
+from ..data.rays import RayBatch, sample_rays
 from ..errors import ImavatarError
 from ..morphable.flame import load_flame
 from ..morphable.spec import HeadSpec
@@ -30,6 +30,7 @@ from ..render.renderer import Renderer
 from . import losses as L
 from .checkpoint import keep_periodic_copy, load_checkpoint, save_checkpoint
 from .config import TrainConfig
+from .distributed import DistContext
 from .frame_codes import FrameCodes
 from .guard import DivergenceGuard
 from .logger import ScalarLogger
@@ -55,8 +56,10 @@ class Trainer:
                  progress: bool = True):
         self.run_dir = Path(run_dir)
         self.ckpt_path = self.run_dir / CKPT_NAME
-        self.progress = progress
         self.device = torch.device(device)
+        self.dist = DistContext.from_env(self.device)
+        self.progress = progress and self.dist.is_main
+        progress = self.progress
         state = None
         if resume:
             if not self.ckpt_path.is_file():
@@ -94,7 +97,9 @@ class Trainer:
         if state is not None:
             self._load_state(state)
         self.run_dir.mkdir(parents=True, exist_ok=True)
-        self.logger = ScalarLogger(self.run_dir, resume_step=self.step if resume else None)
+        self.logger = ScalarLogger(self.run_dir, resume_step=self.step if resume else None) if self.dist.is_main else None
+        self._fresh = state is None
+        self.dist.barrier()  # every rank has checked the run folder before rank 0 writes into it
         nan_steps = os.environ.get(NAN_HOOK, "")
         self._nan_steps = {int(s) for s in nan_steps.split(",") if s.strip()}
 
@@ -129,7 +134,10 @@ class Trainer:
         self.elapsed = float(state.get("elapsed", 0.0))
 
     def save(self) -> None:
-        save_checkpoint(self.ckpt_path, self.state_dict())
+        """Rank 0 writes (atomically); the others wait so nobody reads a file being replaced."""
+        if self.dist.is_main:
+            save_checkpoint(self.ckpt_path, self.state_dict())
+        self.dist.barrier()
 
     def rollback(self) -> None:
         """Back to the last checkpoint with half the learning rate."""
@@ -150,7 +158,7 @@ class Trainer:
     def _batch(self, generator: torch.Generator):
         idx = int(torch.randint(len(self.dataset), (1,), generator=generator))
         item = self.dataset[idx]
-        rb = sample_rays(item, self.cfg.rays, generator)
+        rb = _slice_rays(sample_rays(item, self.cfg.rays, generator), self.dist.shard(self.cfg.rays))
         dev = self.device
         pose, world_mat, latent = self.codes.apply(torch.tensor([idx], device=dev), item["pose"][None].to(dev),
                                                    item["world_mat"][None].to(dev))
@@ -165,18 +173,21 @@ class Trainer:
         inside = hit & gt_mask
         terms = {"rgb": L.rgb_loss(out.rgb[0], gt_rgb, inside),
                  "mask": L.mask_loss(out.sdf[0], gt_mask.float(), ~inside & out.sdf_valid[0], cfg.mask_alpha)}
-        total = terms["rgb"] + cfg.mask_weight * terms["mask"]
+        # per-rank losses are means over this rank's rays; rescale to the global batch
+        ray_share = hit.shape[0] / cfg.rays
+        total = (terms["rgb"] + cfg.mask_weight * terms["mask"]) * ray_share
         if cfg.flame_weight > 0 and out.fields:
             pred = {k: out.fields[k][0] for k in ("E", "P", "W")}
             gt, near = self.pseudo_gt(out.x_c[0])
             terms["flame"] = L.flame_loss(pred, gt, inside & near, hit.shape[0], cfg.flame_e, cfg.flame_p, cfg.flame_w)
-            total = total + cfg.flame_weight * terms["flame"]
+            total = total + cfg.flame_weight * terms["flame"] * ray_share
         if cfg.eikonal_weight > 0:
             r = self.renderer.config.bounding_radius
             pts = (torch.rand(cfg.eikonal_points, 3, generator=generator) * 2 - 1).to(dev) * r
+            pts = pts[self.dist.shard(cfg.eikonal_points)]
             _, _, grad = self.avatar.sdf_gradient(pts, create_graph=True)
             terms["eikonal"] = L.eikonal_loss(grad)
-            total = total + cfg.eikonal_weight * terms["eikonal"]
+            total = total + cfg.eikonal_weight * terms["eikonal"] * (pts.shape[0] / cfg.eikonal_points)
         if self.step in self._nan_steps:
             total = total * float("nan")
         terms["total"] = total
@@ -194,7 +205,9 @@ class Trainer:
         terms = self.losses(rb, out, generator)
         self.optimizer.zero_grad(set_to_none=True)
         terms["total"].backward()
-        if self.guard.check(terms["total"], self.trainable_parameters()):
+        params = self.trainable_parameters()
+        self.dist.all_reduce_grads(params)
+        if self.guard.check(terms["total"], params, agree=self.dist.all_true):
             self.optimizer.step()
             terms["skipped"] = 0
         else:
@@ -211,8 +224,9 @@ class Trainer:
         if iters is None and minutes is None:
             raise ImavatarError("train: give --iters or --minutes")
         cfg = self.cfg
-        if self.step == 0 and not self.ckpt_path.exists():
+        if self._fresh:
             self.save()  # a valid checkpoint exists from the start (resume and roll-back target)
+            self._fresh = False
         start = time.perf_counter()
         base_elapsed = self.elapsed
         bar = tqdm(total=iters, initial=self.step, disable=not self.progress, desc="train", unit="step")
@@ -228,7 +242,8 @@ class Trainer:
                 scalars["step_s"] = time.perf_counter() - t0
                 scalars["lr"] = self.learning_rate()
                 self.elapsed = base_elapsed + time.perf_counter() - start
-                self.logger.log(self.step, scalars)
+                if self.logger is not None:
+                    self.logger.log(self.step, scalars)
                 bar.update(1)
                 bar.set_postfix(loss=f"{scalars['total']:.4f}", psnr=f"{scalars['psnr']:.1f}",
                                 iou=f"{scalars['hit_iou']:.2f}", s_step=f"{scalars['step_s']:.2f}")
@@ -236,21 +251,28 @@ class Trainer:
                     self.validate()
                 if self.step % cfg.ckpt_every == 0:
                     self.save()
-                    keep_periodic_copy(self.ckpt_path, self.step, keep=cfg.keep_checkpoints)
+                    if self.dist.is_main:
+                        keep_periodic_copy(self.ckpt_path, self.step, keep=cfg.keep_checkpoints)
         except KeyboardInterrupt:
             tqdm.write(f"interrupted at step {self.step}: saving {self.ckpt_path}")
             self.save()
             bar.close()
-            self.logger.close()
+            self._close_logger()
             raise
         bar.close()
         self.save()
         self.validate()
-        self.logger.close()
+        self._close_logger()
         return scalars
 
-    def validate(self) -> Path:
-        """RGB | normals | GT of the first training frame, as RUN/val/step_<step>.png."""
+    def _close_logger(self) -> None:
+        if self.logger is not None:
+            self.logger.close()
+
+    def validate(self) -> Path | None:
+        """RGB | normals | GT of the first training frame, as RUN/val/step_<step>.png (rank 0)."""
+        if not self.dist.is_main:
+            return None
         item = self.dataset[0]
         idx = torch.tensor([0], device=self.device)
         pose, world_mat, latent = self.codes.apply(idx, item["pose"][None].to(self.device),
@@ -259,3 +281,11 @@ class Trainer:
         path = self.run_dir / "val" / f"step_{self.step:07d}.png"
         save_validation_image(self.avatar, self.renderer, cond, world_mat[0], item, path)
         return path
+
+
+def _slice_rays(rb: RayBatch, part: slice) -> RayBatch:
+    """The rays of this rank (all of them in a single process)."""
+    if part == slice(0, len(rb)):
+        return rb
+    return RayBatch(rb.pixel_index[part], rb.uv[part], rb.rgb[part], rb.mask[part], rb.origins[part],
+                    rb.directions[part], {k: v[part] for k, v in rb.extras.items()})
