@@ -25,4 +25,6 @@ PY=${PYTHON:-python3}
 .venv/bin/python -c "import torch, sys; sys.exit(0 if torch.__version__.startswith('2.13.0') else 1)" 2>/dev/null \
   || .venv/bin/pip install -q torch==2.13.0
 .venv/bin/pip install -q -e ".[test,video]"
+# the browser and glTF-validator used by the export tests (Debian chromium, npm packages)
+bash scripts/setup_web.sh || echo "warning: web test dependencies (chromium, npm packages) not installed; the browser tests will skip" >&2
 touch .venv/.installed

@@ -72,7 +72,7 @@ def read_depth(path: Path, where: str) -> np.ndarray:
 def write_png(path: Path, array: np.ndarray) -> None:
     """uint8 [H, W] or [H, W, 3] -> PNG (deterministic bytes: no timestamps or text chunks)."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    Image.fromarray(np.ascontiguousarray(array)).save(path, format="PNG", compress_level=6)
+    Image.fromarray(np.ascontiguousarray(array)).save(path, format="PNG", compress_level=1)  # fast; files ~1.5x larger
 
 
 def to_uint8(values: np.ndarray) -> np.ndarray:
