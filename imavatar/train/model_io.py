@@ -54,11 +54,11 @@ def avatar_from_state(state: dict, path: str | Path = "checkpoint", device="cpu"
     dist = state.get("train_params") or {}
     return TrainedAvatar(
         avatar=avatar,
-        tracer=TracerConfig(**state["tracer"]),
+        tracer=TracerConfig.from_dict(state["tracer"], source=str(path)),
         step=int(state.get("step", 0)),
         train_expression=np.asarray(dist.get("expression", np.zeros((0, 50))), np.float32),
         train_pose=np.asarray(dist.get("pose", np.zeros((0, 15))), np.float32),
-        coarse_mesh=state.get("coarse_mesh"),
+        coarse_mesh=(state.get("fast_path") or {}).get("mesh"),
         path=path,
     )
 

@@ -113,8 +113,8 @@ class Trainer:
             "codes": self.codes.state_dict(), "step": self.step, "config": self.cfg.to_dict(),
             "fields": self.avatar.config.to_dict(), "tracer": self.renderer.config.to_dict(),
             "head": self.spec.to_arrays(), "subject": self.subject, "data": self.data_dir,
-            "train_params": self.train_params, "intrinsics": self.intrinsics, "coarse_mesh": self.renderer.mesh,
-            "since_refresh": self.renderer._since_refresh, "guard": self.guard.state_dict(),
+            "train_params": self.train_params, "intrinsics": self.intrinsics, "fast_path": self.renderer.fast_state(),
+            "guard": self.guard.state_dict(),
             "lr_scale": self.lr_scale, "elapsed": self.elapsed, "method": "imavatar",
         }
 
@@ -127,8 +127,7 @@ class Trainer:
             raise ImavatarError(f"{self.ckpt_path}: checkpoint does not match this dataset/model "
                                 f"({str(err).splitlines()[0]})") from None
         self.step = int(state["step"])
-        self.renderer.mesh = state.get("coarse_mesh")
-        self.renderer._since_refresh = int(state.get("since_refresh", 0))
+        self.renderer.load_fast_state(state.get("fast_path", {}))
         self.guard.load_state_dict(state.get("guard", {}))
         self.lr_scale = float(state.get("lr_scale", 1.0))
         self.elapsed = float(state.get("elapsed", 0.0))
@@ -202,6 +201,8 @@ class Trainer:
             group["lr"] = self.learning_rate()
         rb, cond, rays = self._batch(generator)
         out = self.renderer(rays, cond)
+        # ranks see different rays: refresh the coarse mesh early only together
+        self.renderer.mesh_stale = not self.dist.all_true(not self.renderer.mesh_stale)
         terms = self.losses(rb, out, generator)
         self.optimizer.zero_grad(set_to_none=True)
         terms["total"].backward()

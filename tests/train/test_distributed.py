@@ -51,8 +51,9 @@ def test_two_gloo_ranks_match_one_process(tiny_dataset, tmp_path):
     # the summed per-rank gradients are the whole batch's gradient (not twice it)
     for g1, g2 in zip(grads, torch.load(run / "grads.pt")):
         assert torch.allclose(g1, g2, rtol=1e-4, atol=1e-7)
+    # Adam turns float-rounding differences of near-zero gradients into steps of up to ~lr
     for name, value in single.avatar.state_dict().items():
-        assert torch.allclose(value, ddp["model"][name], atol=1e-5), name
+        assert torch.allclose(value, ddp["model"][name], atol=1e-4), name
     # and the run resumes in one process, whatever the number of ranks that wrote it
     resumed = Trainer(tiny_dataset, run, resume=True, progress=False)
     resumed.run(iters=STEPS + 1)

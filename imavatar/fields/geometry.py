@@ -1,0 +1,92 @@
+"""Canonical geometry: an IDR-style SDF network f(x_c[, latent]) -> (sdf, feature).
+
+Level set 0 is the surface, negative inside. Geometric initialisation makes the
+untrained field the sdf of a sphere (Atzmon & Lipman), which the tracer needs
+to find any surface at all in the first iterations.
+"""
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import Tensor, nn
+
+from .encoding import PositionalEncoding
+from .mlp import Softplus, apply_weight_norm, check_features, check_points
+from .presets import GeometryConfig
+
+
+class GeometryField(nn.Module):
+    def __init__(self, cfg: GeometryConfig | None = None):
+        super().__init__()
+        cfg = cfg or GeometryConfig()
+        self.cfg = cfg
+        self.encoding = PositionalEncoding(3, cfg.n_freqs)
+        self.feature_dim = cfg.feature_dim
+        self.latent_dim = cfg.latent_dim
+        d_in = self.encoding.out_dim + cfg.latent_dim
+        self.d_in = d_in
+        # the encoded input is concatenated again before the middle layer
+        self.skip = max(1, cfg.n_layers // 2)
+        dims = [d_in] + [cfg.hidden] * cfg.n_layers + [1 + cfg.feature_dim]
+        layers = []
+        for i in range(len(dims) - 1):
+            # the skip layer reads [h, input] (IDR narrows the previous layer instead, which
+            # would forbid hidden widths below the input width)
+            layer = nn.Linear(dims[i] + (d_in if i == self.skip else 0), dims[i + 1])
+            self._geometric_init(layer, i, len(dims) - 2, cfg.sphere_radius)
+            layers.append(apply_weight_norm(layer, cfg.weight_norm))
+        self.layers = nn.ModuleList(layers)
+        self.activation = Softplus(beta=100)
+        self._calibrate_sphere(cfg.sphere_radius)
+
+    @torch.no_grad()
+    def _calibrate_sphere(self, radius: float) -> None:
+        """Shift the output bias so the initial zero level set has mean radius `radius`.
+
+        Each Softplus(100) layer adds a small positive offset (~log(2)/100 per unit), so a
+        deep network's output drifts above |x| - radius; one evaluation on the sphere fixes it.
+        """
+        n = 2000
+        i = torch.arange(n, dtype=torch.float32) + 0.5
+        phi, theta = torch.acos(1 - 2 * i / n), math.pi * (1 + 5 ** 0.5) * i
+        x = radius * torch.stack([torch.cos(theta) * torch.sin(phi), torch.cos(phi),
+                                  torch.sin(theta) * torch.sin(phi)], -1)
+        self.layers[-1].bias[0] -= self.sdf(x).mean()
+
+    def _geometric_init(self, layer: nn.Linear, i: int, last: int, radius: float) -> None:
+        d_out = layer.out_features
+        with torch.no_grad():
+            if i == last:
+                # output ~ |x| - radius (a sphere)
+                nn.init.normal_(layer.weight, mean=math.sqrt(math.pi) / math.sqrt(layer.in_features), std=1e-4)
+                nn.init.constant_(layer.bias, -radius)
+                return
+            nn.init.normal_(layer.weight, 0.0, math.sqrt(2) / math.sqrt(d_out))
+            nn.init.zeros_(layer.bias)
+            if i == 0:
+                layer.weight[:, 3:] = 0.0  # only the raw coordinates drive the initial field
+            elif i == self.skip:
+                layer.weight[:, -(self.d_in - 3):] = 0.0
+
+    def forward(self, x: Tensor, latent: Tensor | None = None) -> tuple[Tensor, Tensor]:
+        """x: [N, 3], latent: [N, latent_dim] or None -> sdf [N], feature [N, feature_dim]"""
+        check_points(x, "geometry field")
+        h = self.encoding(x)
+        if self.latent_dim:
+            if latent is None:
+                latent = x.new_zeros(x.shape[0], self.latent_dim)
+            check_features(latent, x.shape[0], self.latent_dim, "geometry field", "latent")
+            h = torch.cat([h, latent.to(x.dtype)], -1)
+        inp = h
+        for i, layer in enumerate(self.layers):
+            if i == self.skip:
+                h = torch.cat([h, inp], -1) / math.sqrt(2)
+            h = layer(h)
+            if i < len(self.layers) - 1:
+                h = self.activation(h)
+        return h[:, 0], h[:, 1:]
+
+    def sdf(self, x: Tensor, latent: Tensor | None = None) -> Tensor:
+        """x: [N, 3] -> [N]"""
+        return self(x, latent)[0]

@@ -1,0 +1,108 @@
+"""Network sizes as configuration: the paper's sizes and a preset for a 2-core CPU.
+
+Everything here is plain dataclasses so a checkpoint can store it as a dict.
+"""
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field, fields
+
+from ..errors import ImavatarError
+
+
+@dataclass
+class GeometryConfig:
+    n_layers: int = 8
+    """hidden layers of the SDF MLP"""
+    hidden: int = 512
+    """width of each hidden layer"""
+    feature_dim: int = 256
+    """length of the feature vector handed to the texture field"""
+    n_freqs: int = 6
+    """positional-encoding frequencies of the canonical point"""
+    sphere_radius: float = 0.6
+    """geometric initialisation: the field starts as the sdf of this sphere (scaled units)"""
+    latent_dim: int = 0
+    """per-frame latent code length (0 = none)"""
+    weight_norm: bool = True
+    """weight normalisation on every layer (IDR)"""
+
+
+@dataclass
+class DeformationConfig:
+    n_layers: int = 4
+    """hidden layers of the deformation MLP"""
+    hidden: int = 128
+    """width of each hidden layer"""
+    temperature: float = 20.0
+    """skinning weights are softmax(temperature * logits)"""
+
+
+@dataclass
+class TextureConfig:
+    n_layers: int = 4
+    """hidden layers of the texture MLP"""
+    hidden: int = 512
+    """width of each hidden layer"""
+    n_freqs: int = 6
+    """positional-encoding frequencies of the canonical point"""
+    bottleneck: int = 8
+    """expression (50) + jaw pose (3) are squeezed to this many values"""
+    weight_norm: bool = True
+    """weight normalisation on every layer"""
+
+
+@dataclass
+class FieldsConfig:
+    name: str = "paper"
+    geometry: GeometryConfig = field(default_factory=GeometryConfig)
+    deformation: DeformationConfig = field(default_factory=DeformationConfig)
+    texture: TextureConfig = field(default_factory=TextureConfig)
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict, source: str = "config") -> "FieldsConfig":
+        def build(kind, values, where):
+            known = {f.name for f in fields(kind)}
+            unknown = sorted(set(values) - known)
+            if unknown:
+                raise ImavatarError(f"{source}: unknown {where} option(s) {unknown}")
+            return kind(**values)
+
+        data = dict(data)
+        out = cls(
+            name=str(data.pop("name", "custom")),
+            geometry=build(GeometryConfig, data.pop("geometry", {}), "geometry"),
+            deformation=build(DeformationConfig, data.pop("deformation", {}), "deformation"),
+            texture=build(TextureConfig, data.pop("texture", {}), "texture"),
+        )
+        if data:
+            raise ImavatarError(f"{source}: unknown fields section(s) {sorted(data)}")
+        return out
+
+def paper() -> FieldsConfig:
+    """The paper's sizes: 8x512 geometry, 4x128 deformer, 4x512 texture."""
+    return FieldsConfig(name="paper")
+
+
+def cpu() -> FieldsConfig:
+    """Small networks for a 2-core CPU (see benchmarks/bench_tracer.py for timings)."""
+    return FieldsConfig(
+        name="cpu",
+        geometry=GeometryConfig(n_layers=4, hidden=128, feature_dim=32),
+        deformation=DeformationConfig(n_layers=3, hidden=64),
+        texture=TextureConfig(n_layers=3, hidden=128),
+    )
+
+
+PRESETS = {"paper": paper, "cpu": cpu}
+
+
+def preset(name: str, latent_dim: int = 0) -> FieldsConfig:
+    """A named preset, optionally with a per-frame latent code of `latent_dim` values."""
+    if name not in PRESETS:
+        raise ImavatarError(f"--preset: unknown preset '{name}', expected one of {sorted(PRESETS)}")
+    cfg = PRESETS[name]()
+    cfg.geometry.latent_dim = int(latent_dim)
+    return cfg

@@ -1,0 +1,46 @@
+"""Texture field c(x_c, n_d, theta_jaw, psi, feature) -> RGB (Eq. 7).
+
+The deformed-space normal n_d lets shading follow the expression; expression and
+jaw pose pass through a small linear bottleneck so they cannot dominate the input.
+"""
+from __future__ import annotations
+
+import torch
+from torch import Tensor, nn
+
+from ..morphable.spec import N_EXPR
+from .encoding import PositionalEncoding
+from .mlp import apply_weight_norm, check_features, check_points
+from .presets import TextureConfig
+
+N_JAW = 3
+
+
+class TextureField(nn.Module):
+    def __init__(self, cfg: TextureConfig | None = None, feature_dim: int = 256):
+        super().__init__()
+        cfg = cfg or TextureConfig()
+        self.cfg = cfg
+        self.feature_dim = feature_dim
+        self.encoding = PositionalEncoding(3, cfg.n_freqs)
+        self.bottleneck = nn.Linear(N_EXPR + N_JAW, cfg.bottleneck)
+        d = self.encoding.out_dim + 3 + cfg.bottleneck + feature_dim
+        layers = []
+        for _ in range(cfg.n_layers):
+            layers += [apply_weight_norm(nn.Linear(d, cfg.hidden), cfg.weight_norm), nn.ReLU()]
+            d = cfg.hidden
+        layers.append(apply_weight_norm(nn.Linear(d, 3), cfg.weight_norm))
+        self.mlp = nn.Sequential(*layers)
+
+    def forward(self, x: Tensor, normal: Tensor, expression: Tensor, jaw_pose: Tensor, feature: Tensor) -> Tensor:
+        """x: [N, 3] canonical, normal: [N, 3] deformed-space unit normal, expression: [N, 50],
+        jaw_pose: [N, 3] axis-angle, feature: [N, feature_dim] -> rgb [N, 3] in (0, 1)"""
+        check_points(x, "texture field")
+        n = x.shape[0]
+        check_features(normal, n, 3, "texture field", "normal")
+        check_features(expression, n, N_EXPR, "texture field", "expression")
+        check_features(jaw_pose, n, N_JAW, "texture field", "jaw_pose")
+        check_features(feature, n, self.feature_dim, "texture field", "feature")
+        code = self.bottleneck(torch.cat([expression, jaw_pose], -1))
+        h = torch.cat([self.encoding(x), normal, code, feature], -1)
+        return torch.sigmoid(self.mlp(h))
