@@ -27,4 +27,6 @@ PY=${PYTHON:-python3}
 .venv/bin/pip install -q -e ".[test,video]"
 # the browser and glTF-validator used by the export tests (Debian chromium, npm packages)
 bash scripts/setup_web.sh || echo "warning: web test dependencies (chromium, npm packages) not installed; the browser tests will skip" >&2
+# mediapipe wants numpy < 2: it lives in its own environment, used by `imavatar preprocess`
+bash scripts/setup_preprocess.sh || echo "warning: mediapipe (.venv-preprocess) not installed; the preprocess detection tests will skip" >&2
 touch .venv/.installed

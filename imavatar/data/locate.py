@@ -21,7 +21,11 @@ def open_split(root: str | Path, name: str = "train", subsample=1) -> Split:
 
 
 def subject_of(split: Split) -> str | None:
-    """The subject a synthetic dataset was rendered from ('builtin:K'), when it records one."""
-    meta = split.sequences[0].extra.get("synthetic")
-    subject = meta.get("subject") if isinstance(meta, dict) else None
-    return subject if isinstance(subject, str) and subject.startswith("builtin:") else None
+    """The head a dataset was rendered from or tracked with ('builtin:K'), when it records one."""
+    extra = split.sequences[0].extra
+    for key in ("synthetic", "preprocess"):
+        meta = extra.get(key)
+        subject = meta.get("subject") if isinstance(meta, dict) else None
+        if isinstance(subject, str) and subject.startswith("builtin:"):
+            return subject
+    return None

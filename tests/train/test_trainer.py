@@ -23,12 +23,22 @@ def params_of(trainer) -> torch.Tensor:
     return torch.cat([p.detach().flatten() for p in trainer.avatar.parameters()])
 
 
+def fixed_batch_loss(trainer, n_batches: int = 4) -> float:
+    """The training objective on the same few batches, without a parameter update."""
+    total = 0.0
+    for k in range(n_batches):
+        generator = torch.Generator().manual_seed(10_000 + k)
+        rb, cond, rays = trainer._batch(generator)
+        total += float(trainer.losses(rb, trainer.renderer(rays, cond), generator)["total"].detach())
+    return total / n_batches
+
+
 def test_tiny_training_lowers_the_loss_and_writes_a_loadable_checkpoint(tiny_dataset, tmp_path):
     trainer = Trainer(tiny_dataset, tmp_path / "run", tiny_config(), progress=False)
-    first = [trainer.train_step()["total"] for _ in range(3)]
+    before = fixed_batch_loss(trainer)
     trainer.run(iters=30)
-    last = [trainer.train_step()["total"] for _ in range(3)]
-    assert sum(last) < 0.8 * sum(first), (first, last)
+    after = fixed_batch_loss(trainer)
+    assert after < 0.85 * before, (before, after)
     trained = load_trained_avatar(tmp_path / "run" / "ckpt.pt")
     assert trained.step == 30
     assert trained.train_expression.shape == (12, 50)

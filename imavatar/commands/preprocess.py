@@ -1,0 +1,63 @@
+"""`imavatar preprocess`: turn a video of a person (or a folder of frames) into a training dataset."""
+from __future__ import annotations
+
+HELP = "make a training dataset from your own video: crop, masks, landmarks, head tracking"
+
+
+def add_arguments(parser) -> None:
+    parser.add_argument("input", metavar="VIDEO_OR_IMAGE_DIR", help="video file or folder of images")
+    parser.add_argument("--out", required=True, metavar="DIR", help="dataset folder (DIR/train, DIR/test, DIR/preview.png)")
+    group = parser.add_mutually_exclusive_group()
+    group.add_argument("--subject", default=None, metavar="builtin:K", help="built-in head K (default builtin:0)")
+    group.add_argument("--flame", default=None, metavar="generic_model.pkl", help="your own FLAME model file")
+    parser.add_argument("--fps", type=float, default=25.0, help="frames per second taken from the video")
+    parser.add_argument("--res", type=int, default=256, help="crop size in pixels (square)")
+    cam = parser.add_mutually_exclusive_group()
+    cam.add_argument("--focal", type=float, default=None, help="focal length / crop size (default 2.4)")
+    cam.add_argument("--intrinsics", default=None, metavar="fx,fy,cx,cy",
+                     help="camera of the crop as fractions of its size")
+    parser.add_argument("--test-from", type=float, default=None, metavar="SECONDS",
+                        help="frames from this time on form the test sequence (default: the last 10%%)")
+    parser.add_argument("--max-frames", type=int, default=None, help="use only the first N frames")
+    parser.add_argument("--iters", type=int, default=None, help="tracking steps (default 500)")
+    parser.add_argument("--mediapipe-python", default=None, metavar="PATH",
+                        help="interpreter with mediapipe==0.10.21 (default: this one or .venv-preprocess)")
+    parser.add_argument("--overwrite", action="store_true", help="replace an earlier output of this command")
+    parser.add_argument("--quiet", action="store_true", help="no progress bars")
+
+
+def _intrinsics(text: str):
+    from ..errors import ImavatarError
+
+    parts = text.split(",")
+    try:
+        values = tuple(float(p) for p in parts)
+    except ValueError:
+        values = ()
+    if len(values) != 4:
+        raise ImavatarError(f"--intrinsics: expected four numbers fx,fy,cx,cy (fractions of the crop size), got '{text}'")
+    return values
+
+
+def run(args) -> int:
+    from ..morphable.subject import resolve_subject
+    from ..preprocess.pipeline import DEFAULT_FOCAL, PreprocessConfig, preprocess
+
+    cfg = PreprocessConfig(fps=args.fps, resolution=args.res, focal=args.focal or DEFAULT_FOCAL,
+                           intrinsics=_intrinsics(args.intrinsics) if args.intrinsics else None,
+                           test_from=args.test_from, max_frames=args.max_frames)
+    if args.iters is not None:
+        cfg.tracking.iters = args.iters
+    spec = resolve_subject(args.subject, args.flame)
+    subject = args.subject or (f"flame:{args.flame}" if args.flame else "builtin:0")
+    s = preprocess(args.input, args.out, spec, cfg, mediapipe_python=args.mediapipe_python,
+                   overwrite=args.overwrite, progress=not args.quiet, subject=subject)
+    print(f"{s['kept']} of {s['frames']} frames have a face; mean landmark error {s['fit_error_px']:.2f} px "
+          f"(max {s['fit_error_px_max']:.2f}); {s['seconds']:.1f} s")
+    if s["dropped"]:
+        shown = ", ".join(str(i) for i in s["dropped"][:20]) + (" ..." if len(s["dropped"]) > 20 else "")
+        print(f"  no face in {len(s['dropped'])} frame(s), left out: {shown}")
+    for name, sp in s["splits"].items():
+        print(f"  {name:5s} {sp['frames']:5d} frames ({sp['seconds'][0]:.2f}..{sp['seconds'][1]:.2f} s) -> {sp['path']}")
+    print(f"  preview: {s['preview']}")
+    return 0

@@ -1,0 +1,233 @@
+"""Fitting the morphable head to 2D landmarks: per-frame expression, neck/jaw/eye pose and camera translation.
+
+As in the authors' tracker the global rotation stays zero (the neck carries the head's
+rotation) and the camera rotation is the identity, so world_mat = [I | t] per frame.
+The loss is a robust (Cauchy) 2D reprojection error of the 68 landmarks and the two
+iris centres, plus priors on expression and pose and first-difference smoothness over
+consecutive frames; all frames are optimised together with Adam.
+
+Head size: the heads here have their identity baked in (HeadSpec holds no shape
+space), and a uniform scale of the head is exactly absorbed by the camera distance
+under perspective projection, so nothing about identity is fitted: differences in
+proportions end up in the expression coefficients.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from torch import Tensor, nn
+
+from ..errors import ImavatarError
+from ..morphable import lbs as L
+from ..morphable.head import MorphableHead
+from ..morphable.spec import JOINT_NAMES, N_EXPR
+from ..data.camera import project
+from .landmarks import landmark_weights
+
+NECK, JAW, EYE_L, EYE_R = (JOINT_NAMES.index(n) for n in ("neck", "jaw", "eye_l", "eye_r"))
+
+
+class LandmarkModel(nn.Module):
+    """The head restricted to the vertices its landmarks need: the same math as
+    MorphableHead.forward(...).landmarks (the reference it is tested against), a few hundred vertices instead of the whole mesh.
+
+    Outputs the 68 landmarks and, when the head has eyeballs, 2 iris points (the most
+    forward eyeball vertex of the subject's right eye, then the left).
+    """
+
+    def __init__(self, head: MorphableHead):
+        super().__init__()
+        tri = head.faces[head.lmk_faces]  # [68, 3] vertex ids
+        iris = self._iris_vertices(head)
+        ids = torch.cat([tri.reshape(-1), iris])
+        uniq, inverse = torch.unique(ids, return_inverse=True)
+        self.register_buffer("tri", inverse[: tri.numel()].reshape(tri.shape))  # [68, 3] local ids
+        self.register_buffer("iris", inverse[tri.numel():])  # [0 or 2]
+        self.register_buffer("bary", head.lmk_bary.clone())  # [68, 3]
+        self.register_buffer("v_template", head.v_template[uniq])  # [U, 3]
+        self.register_buffer("expr_dirs", head.expr_dirs[uniq])  # [U, 50, 3]
+        self.register_buffer("pose_dirs", head.pose_dirs[uniq])  # [U, 36, 3]
+        self.register_buffer("weights", head.weights[uniq])  # [U, 5]
+        self.register_buffer("parents", head.parents.clone())
+        # joints are linear in the expression: J(psi) = J_0 + sum_k psi_k J_k
+        self.register_buffer("j_template", head.j_regressor @ head.v_template)  # [5, 3]
+        self.register_buffer("j_dirs", torch.einsum("jv,vkd->jkd", head.j_regressor, head.expr_dirs))  # [5, 50, 3]
+
+    @staticmethod
+    def _iris_vertices(head: MorphableHead) -> Tensor:
+        out = []
+        with torch.no_grad():
+            rest = head.v_template
+            x = (head.j_regressor @ rest)[:, 0]
+            eyes = sorted((EYE_L, EYE_R), key=lambda j: float(x[j]))  # subject's right eye has the smaller x
+            for j in eyes:
+                ball = (head.weights[:, j] > 0.9).nonzero()[:, 0]
+                if len(ball) == 0:
+                    return torch.zeros(0, dtype=torch.long, device=rest.device)
+                out.append(ball[rest[ball, 2].argmax()])
+        return torch.stack(out)
+
+    @property
+    def count(self) -> int:
+        return 68 + len(self.iris)
+
+    def forward(self, expression: Tensor, pose: Tensor) -> Tensor:
+        """expression [B, 50], pose [B, 15] -> landmarks [B, 68 (+2), 3] in world (head) space."""
+        B = expression.shape[0]
+        v_shaped = self.v_template + L.blend_shapes(expression, self.expr_dirs)  # [B, U, 3]
+        joints = self.j_template + torch.einsum("bk,jkd->bjd", expression, self.j_dirs)  # [B, 5, 3]
+        rot = L.batch_rodrigues(pose.reshape(B, -1, 3))
+        v_posed = v_shaped + L.blend_shapes(L.pose_features(rot), self.pose_dirs)
+        _, A = L.batch_rigid_transform(rot, joints, self.parents)
+        verts = L.skin_points(v_posed, self.weights, A)  # [B, U, 3]
+        lmk = torch.einsum("blkd,lk->bld", verts[:, self.tri], self.bary)
+        return torch.cat([lmk, verts[:, self.iris]], 1)
+
+
+@dataclass
+class TrackingConfig:
+    iters_rigid: int = 150  # Adam steps on neck rotation + translation only
+    iters: int = 500  # Adam steps on everything
+    lr: float = 0.02
+    sigma: float = 0.01  # Cauchy scale of the reprojection error, fraction of the image size
+    jaw_weight: float = 0.5  # loss weight of the jaw-line landmarks (contours differ between conventions)
+    iris_weight: float = 1.0
+    expr_prior: float = 2e-3  # on mean psi^2
+    jaw_prior: float = 1e-2  # on the jaw's sideways/twist components (it mostly opens about x)
+    neck_prior: float = 1e-3
+    eye_prior: float = 1e-1
+    smooth_expr: float = 2e-2  # on mean squared change between consecutive frames
+    smooth_pose: float = 2e-1
+    smooth_trans: float = 2e-1
+
+
+@dataclass
+class Track:
+    expression: np.ndarray  # [N, 50]
+    pose: np.ndarray  # [N, 15] (global rotation zero)
+    translation: np.ndarray  # [N, 3] world_mat = [I | t]
+    landmarks: np.ndarray  # [N, K, 2] fitted landmarks, pixels
+    error_px: np.ndarray  # [N] RMS reprojection error per frame, pixels
+
+    def world_mats(self) -> np.ndarray:
+        """[N, 3, 4]."""
+        mats = np.zeros((len(self.translation), 3, 4), np.float32)
+        mats[:, :3, :3] = np.eye(3)
+        mats[:, :, 3] = self.translation
+        return mats
+
+
+def assemble_pose(neck: Tensor, jaw: Tensor, eyes: Tensor) -> Tensor:
+    """neck [N, 3], jaw [N, 3], eyes [N, 6] (eye_l, eye_r) -> pose [N, 15] with zero global rotation."""
+    return torch.cat([torch.zeros_like(neck), neck, jaw, eyes], 1)
+
+
+def initial_translation(rest: Tensor, observed: Tensor, K: Tensor) -> Tensor:
+    """Translations [N, 3] that put the rest landmarks [68, 3] over the observed ones [N, 68, 2]
+    (frontal, weak-perspective estimate; pixels, K [3, 3] with K00 < 0)."""
+    f = K[1, 1]
+    c = K[:2, 2]
+    spread_obs = (observed - observed.mean(1, keepdim=True)).norm(dim=-1).mean(1)  # [N]
+    spread_rest = (rest[:, :2] - rest[:, :2].mean(0)).norm(dim=-1).mean()
+    d = f * spread_rest / spread_obs.clamp_min(1e-6)  # distance of the landmarks' centre
+    m = observed.mean(1) - c  # [N, 2]
+    centre = rest.mean(0)
+    # u - cx = -K00 X/d ... with K00 = -f: u - cx = f X / d; v - cy = -f Y / d (y up)
+    tx = m[:, 0] * d / f - centre[0]
+    ty = -m[:, 1] * d / f - centre[1]
+    tz = -d - centre[2]
+    return torch.stack([tx, ty, tz], 1)
+
+
+def robust(r2: Tensor, sigma: float) -> Tensor:
+    """Cauchy penalty log(1 + r^2 / sigma^2) of squared residuals."""
+    return torch.log1p(r2 / sigma ** 2)
+
+
+def _diff2(x: Tensor) -> Tensor:
+    return (x[1:] - x[:-1]).pow(2).sum(-1).mean() if len(x) > 1 else x.new_zeros(())
+
+
+def fit_landmarks(model: LandmarkModel, observed: np.ndarray, K: np.ndarray, size: int,
+                  cfg: TrackingConfig | None = None, progress: bool = True) -> Track:
+    """Fit per-frame parameters to observed landmarks.
+
+    observed: [N, 68 or 70, 2] pixels of a size x size image, frames in time order;
+    K: [3, 3] intrinsics in pixels (K00 < 0). Iris points are used when both the
+    observation and the model have them.
+    """
+    cfg = cfg or TrackingConfig()
+    obs = torch.as_tensor(np.asarray(observed), dtype=torch.float32)
+    if obs.dim() != 3 or obs.shape[1] not in (68, 70) or obs.shape[2] != 2:
+        raise ImavatarError(f"tracking: observed landmarks must be [N, 68 or 70, 2], got {list(obs.shape)}")
+    if not torch.isfinite(obs).all():
+        raise ImavatarError("tracking: observed landmarks contain NaN or inf")
+    N = obs.shape[0]
+    n_pts = min(obs.shape[1], model.count)
+    obs = obs[:, :n_pts]
+    Kt = torch.as_tensor(np.asarray(K), dtype=torch.float32)
+    w = torch.from_numpy(landmark_weights(n_pts, cfg.jaw_weight, cfg.iris_weight))
+    w = w / w.sum()
+
+    with torch.no_grad():
+        rest = model(*[torch.zeros(1, n) for n in (N_EXPR, 15)])[0]
+    trans = nn.Parameter(initial_translation(rest[:68], obs[:, :68], Kt))
+    neck = nn.Parameter(torch.zeros(N, 3))
+    jaw = nn.Parameter(torch.zeros(N, 3))
+    eyes = nn.Parameter(torch.zeros(N, 6))
+    expr = nn.Parameter(torch.zeros(N, N_EXPR))
+    eye3 = torch.eye(3)
+
+    def predict():
+        pose = assemble_pose(neck, jaw, eyes)
+        pts = model(expr, pose)[:, :n_pts]
+        wm = torch.cat([eye3.expand(N, 3, 3), trans[:, :, None]], 2)
+        return project(pts, wm, Kt.expand(N, 3, 3)), pose, obs
+
+    def loss_fn(rigid: bool):
+        uv, pose, _ = predict()
+        r2 = ((uv - obs) / size).pow(2).sum(-1)  # [N, P]
+        data = (robust(r2, cfg.sigma) * w).sum(1).mean()
+        loss = data + cfg.smooth_trans * _diff2(trans) + cfg.smooth_pose * _diff2(neck) + cfg.neck_prior * neck.pow(2).sum(1).mean()
+        if not rigid:
+            loss = loss + cfg.expr_prior * expr.pow(2).sum(1).mean() \
+                + cfg.jaw_prior * jaw[:, 1:].pow(2).sum(1).mean() + cfg.eye_prior * eyes.pow(2).sum(1).mean() \
+                + cfg.smooth_expr * _diff2(expr) + cfg.smooth_pose * (_diff2(jaw) + _diff2(eyes))
+        return loss
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # tiny tensors: extra threads only add synchronisation (10x slower when cores are busy)
+    try:
+        track = _optimise(cfg, predict, loss_fn, [trans, neck, jaw, eyes, expr], progress)
+    finally:
+        torch.set_num_threads(threads)
+    return track
+
+
+def _optimise(cfg: TrackingConfig, predict, loss_fn, params: list, progress: bool) -> Track:
+    from tqdm import tqdm
+
+    trans, neck, jaw, eyes, expr = params
+    bar = tqdm(total=cfg.iters_rigid + cfg.iters, desc="tracking", disable=not progress, leave=False)
+    for rigid, steps, params in ((True, cfg.iters_rigid, [trans, neck]),
+                                 (False, cfg.iters, [trans, neck, jaw, eyes, expr])):
+        opt = torch.optim.Adam(params, lr=cfg.lr)
+        # translation is in head units (~1) while rotations are radians: one lr suits both
+        sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, max(steps, 1), eta_min=cfg.lr * 0.05)
+        for _ in range(steps):
+            opt.zero_grad()
+            loss = loss_fn(rigid)
+            loss.backward()
+            opt.step()
+            sched.step()
+            bar.update(1)
+        if steps:
+            bar.set_postfix(loss=f"{float(loss.detach()):.4f}")
+    bar.close()
+    with torch.no_grad():
+        uv, pose, obs = predict()
+        err = ((uv - obs).pow(2).sum(-1).mean(1)).sqrt()
+    return Track(expression=expr.detach().numpy().copy(), pose=pose.detach().numpy().copy(),
+                 translation=trans.detach().numpy().copy(), landmarks=uv.numpy(), error_px=err.numpy())

@@ -1,0 +1,112 @@
+"""Pure functions of preprocessing: the 478 -> 68 (+2) mapping, crop boxes and their smoothing, masks, splits."""
+import numpy as np
+import pytest
+
+from imavatar.errors import ImavatarError
+from imavatar.preprocess.crop import (crop_image, face_box, gaussian_weights, points_to_crop, smooth_boxes)
+from imavatar.preprocess.landmarks import (IBUG_FROM_MEDIAPIPE, IRIS_CENTRES, landmark_weights, mediapipe_to_ibug)
+from imavatar.preprocess.masks import clean_mask
+from imavatar.preprocess.pipeline import split_by_time
+
+
+def test_mapping_table_is_68_distinct_mesh_vertices():
+    assert IBUG_FROM_MEDIAPIPE.shape == (68,)
+    assert len(set(IBUG_FROM_MEDIAPIPE.tolist())) == 68
+    assert IBUG_FROM_MEDIAPIPE.min() >= 0 and IBUG_FROM_MEDIAPIPE.max() < 468  # irises are 468..477
+    assert IBUG_FROM_MEDIAPIPE[8] == 152  # chin
+    assert IRIS_CENTRES.tolist() == [468, 473]
+
+
+def test_mediapipe_to_ibug_picks_the_rows():
+    pts = np.stack([np.arange(478), -np.arange(478), np.arange(478) * 2], -1)[None].repeat(2, 0)  # [2, 478, 3]
+    out = mediapipe_to_ibug(pts)
+    assert out.shape == (2, 70, 3)
+    np.testing.assert_array_equal(out[1, :68, 0], IBUG_FROM_MEDIAPIPE)
+    np.testing.assert_array_equal(out[0, 68:, 1], -IRIS_CENTRES)
+    assert mediapipe_to_ibug(pts[..., :2], irises=False).shape == (2, 68, 2)
+    with pytest.raises(ImavatarError, match="478"):
+        mediapipe_to_ibug(np.zeros((468, 2)))
+
+
+def test_landmark_weights():
+    w = landmark_weights(70, jaw=0.25, iris=2.0)
+    assert w[:17].tolist() == [0.25] * 17 and w[17:68].min() == 1 and w[68:].tolist() == [2.0, 2.0]
+    with pytest.raises(ImavatarError):
+        landmark_weights(69)
+
+
+def test_face_box_is_a_square_around_the_points():
+    pts = np.array([[10.0, 20.0], [50.0, 20.0], [30.0, 40.0]])
+    cx, cy, size = face_box(pts, scale=2.0, lift=0.0)
+    assert (cx, cy, size) == (30.0, 30.0, 80.0)
+    assert face_box(pts, scale=2.0, lift=0.25)[1] == pytest.approx(30.0 - 20.0)
+
+
+def test_smoothing_keeps_constants_and_lines_and_fills_gaps():
+    n = 40
+    t = np.arange(n, dtype=float)
+    boxes = np.stack([3 + 0.5 * t, np.full(n, 7.0), 100 - t], 1)
+    valid = np.ones(n, bool)
+    valid[[5, 6, 20]] = False
+    garbage = boxes.copy()
+    garbage[~valid] = 1e6  # rows of invalid frames must not matter
+    out = smooth_boxes(garbage, valid, sigma=2.0)
+    np.testing.assert_allclose(out[:, 1], 7.0)
+    r = int(np.ceil(3 * 2.0))
+    # a symmetric kernel reproduces a line exactly away from the ends; gaps take the interpolated line
+    np.testing.assert_allclose(out[r:-r, 0], boxes[r:-r, 0], atol=1e-9)
+    np.testing.assert_allclose(out[r:-r, 2], boxes[r:-r, 2], atol=1e-9)
+    np.testing.assert_allclose(smooth_boxes(garbage, valid, 0.0), boxes, atol=1e-9)
+
+
+def test_smoothing_reduces_jitter_by_the_kernel_factor():
+    rng = np.random.default_rng(0)
+    n, sigma = 4000, 3.0
+    noise = rng.normal(0, 1, (n, 3))
+    out = smooth_boxes(noise, np.ones(n, bool), sigma)
+    w = gaussian_weights(sigma)
+    expected_var = (w ** 2).sum()  # variance of a weighted mean of iid unit noise
+    assert out[50:-50].var(0) == pytest.approx(np.full(3, expected_var), rel=0.1)
+    with pytest.raises(ImavatarError, match="no frame"):
+        smooth_boxes(noise[:3], np.zeros(3, bool), sigma)
+
+
+@pytest.mark.parametrize("size", [40.0, 150.0, 300.0])  # enlarging, shrinking, shrinking by > 2x (two steps)
+def test_crop_maps_pixels_like_points_to_crop(size):
+    H, W = 200, 240
+    centre_src = np.array([131.3, 77.6])  # a smooth blob centred here (continuous pixel coordinates)
+    vs, us = np.mgrid[0:H, 0:W] + 0.5
+    blob = np.exp(-((us - centre_src[0]) ** 2 + (vs - centre_src[1]) ** 2) / (2 * 3.0 ** 2))
+    img = np.repeat(np.rint(blob * 255).astype(np.uint8)[..., None], 3, -1)
+    box = np.array([128.0, 80.0, size])  # the blob lies well inside the box
+    res = 32
+    crop = crop_image(img, box, res).astype(float)[..., 0]
+    expect = points_to_crop(centre_src, box, res)
+    vv, uu = np.mgrid[0:res, 0:res] + 0.5
+    centre = np.array([(crop * uu).sum(), (crop * vv).sum()]) / crop.sum()
+    np.testing.assert_allclose(centre, expect, atol=0.1)
+
+
+def test_crop_outside_the_frame_is_filled():
+    img = np.full((20, 20, 3), 200, np.uint8)
+    crop = crop_image(img, np.array([0.0, 0.0, 20.0]), 10, fill=(0, 0, 0))
+    assert crop[:4, :4].max() == 0 and crop[-3:, -3:].min() == 200
+
+
+def test_clean_mask_keeps_the_largest_region_without_holes():
+    prob = np.zeros((40, 40), np.uint8)
+    prob[5:30, 5:30] = 255
+    prob[15:18, 15:18] = 0  # a hole
+    prob[35:38, 35:38] = 255  # a speck
+    m = clean_mask(prob)
+    assert m[5:30, 5:30].all() and m.sum() == 25 * 25
+
+
+def test_split_by_time():
+    t = np.arange(20) / 10
+    assert split_by_time(t, None).sum() == 2 and split_by_time(t, None)[-2:].all()
+    np.testing.assert_array_equal(split_by_time(t, 1.5), t >= 1.5)
+    with pytest.raises(ImavatarError, match="--test-from"):
+        split_by_time(t, 5.0)
+    with pytest.raises(ImavatarError, match="at least 2"):
+        split_by_time(t[:1], None)

@@ -1,0 +1,184 @@
+"""`imavatar preprocess` end to end: bad inputs, mediapipe missing, detection on real and synthetic
+faces, and a short video through the whole command into a dataset the loaders accept.
+
+Tests that need mediapipe skip unless an interpreter with it exists (scripts/setup_preprocess.sh).
+"""
+import numpy as np
+import pytest
+from PIL import Image
+
+from imavatar.errors import ImavatarError
+from imavatar.preprocess import detect
+from imavatar.preprocess.landmarks import mediapipe_to_ibug
+from imavatar.preprocess.pipeline import PreprocessConfig, preprocess
+from imavatar.preprocess.video import read_footage
+
+
+def _mediapipe_python():
+    try:
+        return detect.find_mediapipe_python()
+    except ImavatarError:
+        return None
+
+
+MEDIAPIPE = _mediapipe_python()
+needs_mediapipe = pytest.mark.skipif(MEDIAPIPE is None, reason="mediapipe not available: run scripts/setup_preprocess.sh "
+                                                              "(creates .venv-preprocess)")
+
+
+def write_video(path, frames, fps=25):
+    import imageio_ffmpeg
+
+    H, W = frames[0].shape[:2]
+    w = imageio_ffmpeg.write_frames(str(path), (W, H), fps=fps, macro_block_size=16, quality=9)
+    w.send(None)
+    for f in frames:
+        w.send(np.ascontiguousarray(f))
+    w.close()
+
+
+def astronaut_frames(n=8, size=192):
+    """Shifted and zoomed crops of a real photograph: a short 'video' of a face."""
+    import skimage.data
+
+    img = skimage.data.astronaut()
+    out = []
+    for i in range(n):
+        s, x0, y0 = 300 + 8 * i, 60 + 5 * i, 10 + 3 * i
+        out.append(np.array(Image.fromarray(img[y0:y0 + s, x0:x0 + s]).resize((size, size), Image.BILINEAR)))
+    return out
+
+
+# ------------------------------------------------------------------ bad inputs (no mediapipe needed)
+def test_missing_input(tmp_path):
+    with pytest.raises(ImavatarError, match="input not found"):
+        read_footage(tmp_path / "nope.mp4")
+
+
+def test_not_a_video(tmp_path):
+    p = tmp_path / "notes.mp4"
+    p.write_text("this is not a video\n")
+    with pytest.raises(ImavatarError, match="not a readable video"):
+        read_footage(p)
+
+
+def test_image_folder_problems(tmp_path):
+    with pytest.raises(ImavatarError, match="no images found"):
+        read_footage(tmp_path)
+    Image.new("RGB", (8, 8)).save(tmp_path / "1.png")
+    Image.new("RGB", (9, 8)).save(tmp_path / "2.png")
+    with pytest.raises(ImavatarError, match="one size per folder"):
+        read_footage(tmp_path)
+
+
+def test_video_is_decoded_at_the_requested_rate(tmp_path):
+    frames = [np.full((32, 48, 3), 10 * i, np.uint8) for i in range(10)]
+    write_video(tmp_path / "v.mp4", frames, fps=10)
+    f = read_footage(tmp_path / "v.mp4", fps=5)
+    assert f.frames[0].shape == (32, 48, 3) and 4 <= len(f.frames) <= 6
+    np.testing.assert_allclose(np.diff(f.times), 0.2)
+
+
+def test_mediapipe_missing_gives_the_setup_hint(tmp_path, monkeypatch):
+    monkeypatch.setattr(detect, "candidate_pythons", lambda: [])
+    with pytest.raises(ImavatarError, match="setup_preprocess.sh"):
+        detect.find_mediapipe_python()
+    with pytest.raises(ImavatarError, match="file not found"):
+        detect.find_mediapipe_python(str(tmp_path / "python"))
+    frames = [np.zeros((32, 32, 3), np.uint8)] * 3
+    write_video(tmp_path / "v.mp4", frames)
+    with pytest.raises(ImavatarError, match="setup_preprocess.sh"):
+        preprocess(tmp_path / "v.mp4", tmp_path / "out", spec=None, progress=False)
+    assert not (tmp_path / "out").exists()
+
+
+# ------------------------------------------------------------------ with mediapipe
+@needs_mediapipe
+def test_landmarks_and_mask_on_a_photograph():
+    import skimage.data
+
+    img = skimage.data.astronaut()
+    det = detect.run_detection([img], MEDIAPIPE, static=True, progress=False)
+    assert det.found.tolist() == [True]
+    kp = mediapipe_to_ibug(det.landmarks[0, :, :2])
+    # the face of the photograph lies in x 170..280, y 60..200 (pixels of the 512 image)
+    assert kp[:, 0].min() > 160 and kp[:, 0].max() < 290 and kp[:, 1].min() > 50 and kp[:, 1].max() < 210
+    assert kp[36:42, 0].mean() < kp[42:48, 0].mean()  # subject's right eye is on the image left
+    assert kp[27, 1] < kp[30, 1] < kp[51, 1] < kp[57, 1] < kp[8, 1]  # nose top, tip, lips, chin downwards
+    assert np.linalg.norm(kp[68] - kp[36:42].mean(0)) < 6 and np.linalg.norm(kp[69] - kp[42:48].mean(0)) < 6
+    mask = det.mask[0] > 127
+    x0, y0 = np.floor(kp[:68].min(0)).astype(int)
+    x1, y1 = np.ceil(kp[:68].max(0)).astype(int)
+    assert mask[y0:y1, x0:x1].mean() > 0.95  # the face is foreground
+    assert mask[:150, :120].mean() < 0.05  # the top-left corner (flag) is background
+
+
+@pytest.fixture(scope="module")
+def synthetic(tmp_path_factory):
+    """A few frames rendered from the built-in head, with their GT keypoints."""
+    from imavatar.data.format import read_sequence
+    from imavatar.data.synth import SynthConfig, generate
+    from imavatar.morphable.subject import resolve_subject
+
+    out = tmp_path_factory.mktemp("synth")
+    spec = resolve_subject("builtin:0")
+    generate(out, spec, SynthConfig(resolution=128, train_frames=6, test_frames=1), progress=False)
+    return spec, read_sequence(out / "train", check_images="none")
+
+
+@needs_mediapipe
+def test_mapping_agrees_with_the_heads_own_landmarks(synthetic):
+    """On renders of the built-in head the mapped face-mesh points land on the head's 68 landmarks:
+    eyes, nose and lips within a few % of the face size (a wrong index would be off by 10-30%)."""
+    _, seq = synthetic
+    frames = [np.array(Image.open(seq.image_path(i)).convert("RGB").resize((256, 256), Image.BILINEAR))
+              for i in range(len(seq))]
+    det = detect.run_detection(frames, MEDIAPIPE, static=True, progress=False)
+    assert det.found.all()
+    for i, f in enumerate(seq.frames):
+        gt = (f.flame_keypoints + 1) / 2 * 256
+        ours = mediapipe_to_ibug(det.landmarks[i, :, :2], irises=False)
+        e = np.linalg.norm(gt - ours, axis=1) / np.ptp(gt, 0).max()
+        assert e.mean() < 0.06
+        assert e[27:68].max() < 0.08  # nose, eyes, lips
+        assert e[:17].mean() < 0.12 and e[17:27].mean() < 0.1  # jaw line and brows follow other conventions
+
+
+@needs_mediapipe
+def test_whole_command_on_a_short_video(tmp_path, synthetic):
+    from imavatar.cli import main
+    from imavatar.data.dataset import FrameDataset
+    from imavatar.data.format import read_sequence
+    from imavatar.data.locate import open_split
+
+    frames = astronaut_frames(10)
+    frames[4] = np.full_like(frames[4], 128)  # a frame without a face
+    write_video(tmp_path / "me.mp4", frames)
+    out = tmp_path / "data"
+    rc = main(["preprocess", str(tmp_path / "me.mp4"), "--out", str(out), "--res", "128", "--iters", "150",
+               "--test-from", "0.3", "--quiet"])
+    assert rc == 0
+    train = read_sequence(out / "train", check_images="full")
+    test = read_sequence(out / "test", check_images="full")
+    assert len(train) + len(test) == 9 and len(test) == 2  # frame 4 dropped; 0.32 s and 0.36 s are test
+    assert train.extra["preprocess"]["frames_without_face"] == [4]
+    assert 4 not in [f.extra["source_frame"] for f in train.frames]
+    assert train.resolution == (128, 128)
+    for f in train.frames:
+        assert np.abs(f.flame_keypoints).max() < 1 and f.flame_keypoints.shape == (70, 2)
+        assert f.extra["fit_error_px"] < 6  # 128 px crops of a real face fitted with the built-in head
+    assert (out / "preview.png").is_file()
+    ds = FrameDataset(open_split(out, "train"))
+    item = ds[0]
+    assert item is not None
+    # the output is protected, and a second run needs --overwrite
+    assert main(["preprocess", str(tmp_path / "me.mp4"), "--out", str(out), "--quiet"]) == 2
+
+
+@needs_mediapipe
+def test_no_face_at_all(tmp_path):
+    frames = [np.full((64, 64, 3), 30 * i, np.uint8) for i in range(4)]
+    write_video(tmp_path / "wall.mp4", frames)
+    with pytest.raises(ImavatarError, match="no face detected in any of the 4 frames"):
+        preprocess(tmp_path / "wall.mp4", tmp_path / "out", spec=None, progress=False)
+    assert not (tmp_path / "out").exists()
