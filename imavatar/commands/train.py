@@ -77,6 +77,8 @@ def run(args) -> int:
     except KeyboardInterrupt:
         print(f"saved {trainer.ckpt_path} at step {trainer.step}; continue with --resume")
         return 130
+    finally:
+        trainer.close()
     print(f"step {trainer.step}: loss {scalars.get('total', float('nan')):.4f}, "
           f"psnr {scalars.get('psnr', float('nan')):.2f} dB; checkpoint {trainer.ckpt_path}")
     return 0

@@ -8,6 +8,8 @@ from ..errors import ImavatarError
 
 @dataclass
 class TrainConfig:
+    method: str = "imavatar"
+    """deformation model: imavatar, imavatar-unsup (no FLAME loss, the paper's 'Ours-') or a baseline"""
     preset: str = "cpu"
     """network sizes: 'cpu' (small, for a laptop CPU) or 'paper' (the paper's sizes)"""
     resolution: int = 64
@@ -69,6 +71,9 @@ class TrainConfig:
     def validate(self) -> None:
         if self.tracer not in ("fast", "dense"):
             raise ImavatarError(f"--tracer must be 'fast' or 'dense', got '{self.tracer}'")
+        from .model_io import method_names
+        if self.method not in method_names():
+            raise ImavatarError(f"--method must be one of {list(method_names())}, got '{self.method}'")
         if self.preset not in ("cpu", "paper"):
             raise ImavatarError(f"--preset must be 'cpu' or 'paper', got '{self.preset}'")
         for name in ("resolution", "rays", "val_every", "ckpt_every", "mesh_refresh_every"):

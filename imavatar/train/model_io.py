@@ -21,15 +21,36 @@ from ..render.config import TracerConfig
 from .checkpoint import load_checkpoint
 
 
-def build_avatar(spec: HeadSpec, preset_name: str, latent_dim: int = 0, device="cpu") -> ImplicitAvatar:
-    return ImplicitAvatar(MorphableHead(spec), preset(preset_name, latent_dim)).to(device)
+METHODS = ("imavatar", "imavatar-unsup")  # the paper's baselines register in imavatar/baselines
+
+
+def method_names() -> tuple:
+    try:
+        from ..baselines import BASELINES
+    except ImportError:
+        return METHODS
+    return METHODS + tuple(BASELINES)
+
+
+def build_avatar(spec: HeadSpec, preset_name: str, latent_dim: int = 0, device="cpu", method: str = "imavatar",
+                 fields: FieldsConfig | None = None):
+    """An untrained avatar of the given method (IMAvatar, or one of the paper's baselines)."""
+    head = MorphableHead(spec)
+    config = fields if fields is not None else preset(preset_name, latent_dim)
+    if method in METHODS:
+        return ImplicitAvatar(head, config).to(device)
+    if method not in method_names():
+        raise ImavatarError(f"--method: unknown method '{method}', expected one of {list(method_names())}")
+    from ..baselines import build_baseline
+    return build_baseline(method, head, config).to(device)
 
 
 @dataclass
 class TrainedAvatar:
     """A trained avatar and what a user of it needs beside the weights."""
 
-    avatar: ImplicitAvatar
+    avatar: ImplicitAvatar  # or a baseline with the same interface
+    method: str
     tracer: TracerConfig
     step: int
     train_expression: np.ndarray  # [F, 50] the training frames' parameters (viewer histograms)
@@ -44,7 +65,8 @@ def avatar_from_state(state: dict, path: str | Path = "checkpoint", device="cpu"
         if key not in state:
             raise ImavatarError(f"{path}: not an avatar checkpoint (missing '{key}')")
     spec = HeadSpec.from_arrays(state["head"], source=str(path))
-    avatar = ImplicitAvatar(MorphableHead(spec), FieldsConfig.from_dict(state["fields"], source=str(path)))
+    avatar = build_avatar(spec, "cpu", method=state.get("method", "imavatar"),
+                          fields=FieldsConfig.from_dict(state["fields"], source=str(path)))
     try:
         avatar.load_state_dict(state["model"])
     except RuntimeError as err:
@@ -54,6 +76,7 @@ def avatar_from_state(state: dict, path: str | Path = "checkpoint", device="cpu"
     dist = state.get("train_params") or {}
     return TrainedAvatar(
         avatar=avatar,
+        method=state.get("method", "imavatar"),
         tracer=TracerConfig.from_dict(state["tracer"], source=str(path)),
         step=int(state.get("step", 0)),
         train_expression=np.asarray(dist.get("expression", np.zeros((0, 50))), np.float32),

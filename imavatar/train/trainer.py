@@ -80,7 +80,7 @@ class Trainer:
             self.spec, self.subject = HeadSpec.from_arrays(state["head"], str(self.ckpt_path)), subject
         else:
             self.spec, self.subject = training_subject(split, subject, flame)
-        self.avatar = build_avatar(self.spec, cfg.preset, cfg.latent_dim, self.device)
+        self.avatar = build_avatar(self.spec, cfg.preset, cfg.latent_dim, self.device, method=cfg.method)
         self.codes = FrameCodes(len(self.dataset), cfg.latent_dim, cfg.refine_pose).to(self.device)
         self.renderer = Renderer(self.avatar, cfg.tracer, TracerConfig(mesh_refresh_every=cfg.mesh_refresh_every,
                                                                                 mesh_resolution=cfg.mesh_resolution))
@@ -115,7 +115,7 @@ class Trainer:
             "head": self.spec.to_arrays(), "subject": self.subject, "data": self.data_dir,
             "train_params": self.train_params, "intrinsics": self.intrinsics, "fast_path": self.renderer.fast_state(),
             "guard": self.guard.state_dict(),
-            "lr_scale": self.lr_scale, "elapsed": self.elapsed, "method": "imavatar",
+            "lr_scale": self.lr_scale, "elapsed": self.elapsed, "method": self.cfg.method,
         }
 
     def _load_state(self, state: dict) -> None:
@@ -175,7 +175,7 @@ class Trainer:
         # per-rank losses are means over this rank's rays; rescale to the global batch
         ray_share = hit.shape[0] / cfg.rays
         total = (terms["rgb"] + cfg.mask_weight * terms["mask"]) * ray_share
-        if cfg.flame_weight > 0 and out.fields:
+        if cfg.flame_weight > 0 and cfg.method != "imavatar-unsup" and out.fields:
             pred = {k: out.fields[k][0] for k in ("E", "P", "W")}
             gt, near = self.pseudo_gt(out.x_c[0])
             terms["flame"] = L.flame_loss(pred, gt, inside & near, hit.shape[0], cfg.flame_e, cfg.flame_p, cfg.flame_w)
@@ -258,17 +258,20 @@ class Trainer:
             tqdm.write(f"interrupted at step {self.step}: saving {self.ckpt_path}")
             self.save()
             bar.close()
-            self._close_logger()
+            self.close()
             raise
         bar.close()
         self.save()
         self.validate()
-        self._close_logger()
+        if self.logger is not None:
+            self.logger.flush()  # run() may be called again (e.g. train, evaluate, train on)
         return scalars
 
-    def _close_logger(self) -> None:
+    def close(self) -> None:
+        """Release the log files (the trainer can still be saved, not run)."""
         if self.logger is not None:
             self.logger.close()
+            self.logger = None
 
     def validate(self) -> Path | None:
         """RGB | normals | GT of the first training frame, as RUN/val/step_<step>.png (rank 0)."""
