@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import torch
+from scipy.spatial import cKDTree
 from torch import Tensor
 
 
@@ -12,6 +13,7 @@ class NearestVertexLookup:
         """vertices: [V, 3], E: [V, 50, 3], P: [V, 36, 3], W: [V, 5]; max_distance in scene units."""
         self.vertices, self.E, self.P, self.W = vertices, E, P, W
         self.max_distance = max_distance
+        self._tree = cKDTree(vertices.detach().cpu().double().numpy())  # the template never moves
 
     @classmethod
     def from_head(cls, head, max_distance: float) -> "NearestVertexLookup":
@@ -19,17 +21,17 @@ class NearestVertexLookup:
         return cls(gt["vertices"], gt["E"], gt["P"], gt["W"], max_distance)
 
     @torch.no_grad()
-    def nearest(self, points: Tensor, chunk: int = 4096) -> tuple[Tensor, Tensor]:
-        """points: [N, 3] -> (vertex index [N], distance [N])."""
-        idx, dist = [], []
-        for p in points.split(chunk):
-            d = torch.cdist(p, self.vertices)  # [n, V]
-            best = d.min(-1)
-            idx.append(best.indices)
-            dist.append(best.values)
-        if not idx:
-            return torch.zeros(0, dtype=torch.long), torch.zeros(0)
-        return torch.cat(idx), torch.cat(dist)
+    def nearest(self, points: Tensor) -> tuple[Tensor, Tensor]:
+        """points: [N, 3] -> (vertex index [N], distance [N]), on the points' device."""
+        dist, idx = self._tree.query(points.detach().cpu().double().numpy(), k=1)
+        return (torch.as_tensor(idx, dtype=torch.long, device=points.device),
+                torch.as_tensor(dist, dtype=points.dtype, device=points.device))
+
+    @torch.no_grad()
+    def nearest_brute_force(self, points: Tensor) -> tuple[Tensor, Tensor]:
+        """The readable reference of nearest(): all pairwise distances."""
+        best = torch.cdist(points, self.vertices, compute_mode="donot_use_mm_for_euclid_dist").min(-1)
+        return best.indices, best.values
 
     def __call__(self, points: Tensor) -> tuple[dict, Tensor]:
         """points: [N, 3] canonical -> ({E, P, W} of the nearest vertex, valid [N] within max_distance)."""

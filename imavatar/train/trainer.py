@@ -103,6 +103,10 @@ class Trainer:
         nan_steps = os.environ.get(NAN_HOOK, "")
         self._nan_steps = {int(s) for s in nan_steps.split(",") if s.strip()}
 
+    @property
+    def uses_flame_loss(self) -> bool:
+        return self.cfg.flame_weight > 0 and self.cfg.method != "imavatar-unsup"
+
     def trainable_parameters(self) -> list:
         return [p for p in list(self.avatar.parameters()) + list(self.codes.parameters()) if p.requires_grad]
 
@@ -175,7 +179,7 @@ class Trainer:
         # per-rank losses are means over this rank's rays; rescale to the global batch
         ray_share = hit.shape[0] / cfg.rays
         total = (terms["rgb"] + cfg.mask_weight * terms["mask"]) * ray_share
-        if cfg.flame_weight > 0 and cfg.method != "imavatar-unsup" and out.fields:
+        if self.uses_flame_loss and out.fields:
             pred = {k: out.fields[k][0] for k in ("E", "P", "W")}
             gt, near = self.pseudo_gt(out.x_c[0])
             terms["flame"] = L.flame_loss(pred, gt, inside & near, hit.shape[0], cfg.flame_e, cfg.flame_p, cfg.flame_w)
