@@ -12,7 +12,7 @@ def add_arguments(parser) -> None:
     parser.add_argument("--synth-res", type=int, default=128, help="resolution of the synthetic images")
     parser.add_argument("--train-frames", type=int, default=300)
     parser.add_argument("--test-frames", type=int, default=60)
-    parser.add_argument("--res", type=int, default=64, help="training resolution")
+    parser.add_argument("--res", type=int, default=128, help="training (and evaluation) resolution")
     parser.add_argument("--eval-frames", type=int, default=20, help="test frames evaluated")
     parser.add_argument("--no-viewer", action="store_true", help="do not open the viewer even with a display")
     parser.add_argument("--device", default="auto")
