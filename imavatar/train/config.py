@@ -34,6 +34,9 @@ class TrainConfig:
     """lambda_w of Eq. 13"""
     flame_max_distance: float = 0.1
     """points farther than this (scaled units) from the template get no FLAME pseudo-GT"""
+    volume_w_weight: float = 1.0
+    """skinning weights at the random volume points follow the nearest template vertex's
+    (keeps W sane off the surface, where wrong weights create ghost correspondences)"""
     eikonal_weight: float = 0.1
     """IDR's eikonal regulariser on random canonical points"""
     eikonal_points: int = 512

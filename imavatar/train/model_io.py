@@ -25,10 +25,7 @@ METHODS = ("imavatar", "imavatar-unsup")  # the paper's baselines register in im
 
 
 def method_names() -> tuple:
-    try:
-        from ..baselines import BASELINES
-    except ImportError:
-        return METHODS
+    from ..baselines import BASELINES
     return METHODS + tuple(BASELINES)
 
 

@@ -180,17 +180,28 @@ class Trainer:
         ray_share = hit.shape[0] / cfg.rays
         total = (terms["rgb"] + cfg.mask_weight * terms["mask"]) * ray_share
         if self.uses_flame_loss and out.fields:
-            pred = {k: out.fields[k][0] for k in ("E", "P", "W")}
             gt, near = self.pseudo_gt(out.x_c[0])
-            terms["flame"] = L.flame_loss(pred, gt, inside & near, hit.shape[0], cfg.flame_e, cfg.flame_p, cfg.flame_w)
+            own = getattr(self.avatar, "flame_loss", None)  # baselines supervise other quantities
+            if own is not None:
+                terms["flame"] = own({k: v[0] for k, v in out.fields.items()}, gt, inside & near, hit.shape[0], cfg)
+            else:
+                pred = {k: out.fields[k][0] for k in ("E", "P", "W")}
+                terms["flame"] = L.flame_loss(pred, gt, inside & near, hit.shape[0], cfg.flame_e, cfg.flame_p,
+                                              cfg.flame_w)
             total = total + cfg.flame_weight * terms["flame"] * ray_share
         if cfg.eikonal_weight > 0:
             r = self.renderer.config.bounding_radius
             pts = (torch.rand(cfg.eikonal_points, 3, generator=generator) * 2 - 1).to(dev) * r
             pts = pts[self.dist.shard(cfg.eikonal_points)]
             _, _, grad = self.avatar.sdf_gradient(pts, create_graph=True)
+            point_share = pts.shape[0] / cfg.eikonal_points
             terms["eikonal"] = L.eikonal_loss(grad)
-            total = total + cfg.eikonal_weight * terms["eikonal"] * (pts.shape[0] / cfg.eikonal_points)
+            total = total + cfg.eikonal_weight * terms["eikonal"] * point_share
+            fields = self.avatar.deformer.point_fields(pts) if self.uses_flame_loss and cfg.volume_w_weight > 0 else {}
+            if "W" in fields:  # deformers with canonical skinning weights
+                gt, _ = self.pseudo_gt(pts)
+                terms["volume_w"] = ((fields["W"] - gt["W"]) ** 2).sum(-1).mean()
+                total = total + cfg.volume_w_weight * terms["volume_w"] * point_share
         if self.step in self._nan_steps:
             total = total * float("nan")
         terms["total"] = total

@@ -46,9 +46,9 @@ def test_sliders_move_the_mouth_and_chin_only(gl_ctx, builtin, change):
     mouth = np.concatenate([lmk[:68][MOUTH], lmk[68:][MOUTH]])
     brow_row = lmk[:68][BROWS, 1].max()
     assert rows.min() > brow_row  # brows, eyes' tops and forehead untouched
-    if "expr0" in change:  # a smile: around the lips, a margin of a quarter mouth width
+    if "expr0" in change:  # a smile: the lips and the cheeks beside them (half a mouth width)
         (u0, v0), (u1, v1) = mouth.min(0), mouth.max(0)
-        m = 0.25 * (u1 - u0)
+        m = 0.5 * (u1 - u0)
         inside = (cols >= u0 - m) & (cols <= u1 + m) & (rows >= v0 - m) & (rows <= v1 + m)
         assert inside.mean() > 0.9
     else:  # the jaw opens: below the nose tip
