@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from imavatar.data.camera import DEFAULT_DISTANCE
+from imavatar.data.camera import DEFAULT_DISTANCE, gl_projection
 from imavatar.errors import ImavatarError
 
 DEFAULT_FOCAL = 2.8  # fx / S; the viewer frames each mesh as the synthetic data does (framing_focal)
@@ -59,19 +59,9 @@ def view_matrix(world_mat: np.ndarray) -> np.ndarray:
 
 
 def projection_matrix(K: np.ndarray, size: tuple[int, int], near: float = NEAR, far: float = FAR) -> np.ndarray:
-    """[4, 4] GL projection reproducing pixel = K X / Z with v downwards.
-
-    u = -K00 X / (-Z) + cx and v = -K11 Y / (-Z) + cy, so with w_clip = -Z:
-    x_ndc = 2u / W - 1 and y_ndc = 1 - 2v / H (GL windows count rows upwards).
-    """
+    """[4, 4] GL projection reproducing pixel = K X / Z with v downwards (the library's)."""
     W, H = size
-    fx, fy, cx, cy = -K[0, 0], K[1, 1], K[0, 2], K[1, 2]
-    P = np.zeros((4, 4))
-    P[0, 0], P[0, 2] = 2 * fx / W, 1 - 2 * cx / W
-    P[1, 1], P[1, 2] = 2 * fy / H, 2 * cy / H - 1
-    P[2, 2], P[2, 3] = -(far + near) / (far - near), -2 * far * near / (far - near)
-    P[3, 2] = -1
-    return P
+    return gl_projection(K, H, W, near, far)
 
 
 @dataclass

@@ -6,12 +6,10 @@ viewer plays is exactly one the rest of the library accepts; images are not need
 from __future__ import annotations
 
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 
-from imavatar.data.format import JSON_NAME, read_sequence
-from imavatar.errors import ImavatarError
+from imavatar.data.format import read_parameters
 
 from .params import AvatarState
 
@@ -33,15 +31,8 @@ class PoseSequence:
 
 def load_sequence(path) -> PoseSequence:
     """A flame_params.json file, or a sequence folder holding one -> PoseSequence."""
-    path = Path(path)
-    if path.is_dir():
-        root, name = path, JSON_NAME
-    elif path.is_file():
-        root, name = path.parent, path.name
-    else:
-        raise ImavatarError(f"{path}: sequence not found (expected a flame_params.json or a folder holding one)")
-    seq = read_sequence(root, json_name=name, check_images="none")
-    return PoseSequence(str(path), np.stack([f.expression for f in seq.frames]), np.stack([f.pose for f in seq.frames]))
+    expression, pose = read_parameters(path)
+    return PoseSequence(str(path), expression, pose)
 
 
 class Player:

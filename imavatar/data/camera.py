@@ -5,6 +5,7 @@ intrinsics [-fx/S, fy/S, cx/S, cy/S] are normalised by the image size S.
 """
 from __future__ import annotations
 
+import numpy as np
 import torch
 from torch import Tensor
 
@@ -90,3 +91,20 @@ def keypoints_to_pixels(kp: Tensor, H: int, W: int) -> Tensor:
 def pixels_to_keypoints(uv: Tensor, H: int, W: int) -> Tensor:
     scale = torch.tensor([W, H], dtype=uv.dtype, device=uv.device)
     return 2 * uv / scale - 1
+
+
+def gl_projection(K: np.ndarray, H: int, W: int, near: float, far: float) -> np.ndarray:
+    """OpenGL clip matrix [4, 4] for camera coordinates (looking down -z) and pixel intrinsics K.
+
+    Pixel u = K00 X/Z + cx (K00 < 0) maps to x_ndc = 2u/W - 1; v (down) maps to
+    y_ndc = 1 - 2v/H; w_clip = -Z.
+    """
+    P = np.zeros((4, 4))
+    P[0, 0] = -2.0 * K[0, 0] / W
+    P[0, 2] = 1.0 - 2.0 * K[0, 2] / W
+    P[1, 1] = 2.0 * K[1, 1] / H
+    P[1, 2] = 2.0 * K[1, 2] / H - 1.0
+    P[2, 2] = -(far + near) / (far - near)
+    P[2, 3] = -2.0 * far * near / (far - near)
+    P[3, 2] = -1.0
+    return P

@@ -378,3 +378,17 @@ def bbox_from_keypoints(keypoints: np.ndarray, margin: float = 0.1) -> np.ndarra
     lo, hi = keypoints.min(0), keypoints.max(0)
     pad = (hi - lo) * margin
     return np.clip(np.concatenate([lo - pad, hi + pad]), -1.0, 1.0).astype(np.float32)
+
+
+def read_parameters(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
+    """Expression [T, 50] and pose [T, 15] of a flame_params.json (or the folder holding one);
+    images are not needed (sequences for animation and reenactment)."""
+    path = Path(path)
+    if path.is_dir():
+        folder, name = path, JSON_NAME
+    elif path.is_file():
+        folder, name = path.parent, path.name
+    else:
+        raise ImavatarError(f"{path}: sequence not found (expected a flame_params.json or a folder holding one)")
+    seq = read_sequence(folder, json_name=name, check_images="none")
+    return np.stack([f.expression for f in seq.frames]), np.stack([f.pose for f in seq.frames])

@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import ImavatarError
+from .camera import gl_projection
 
 _VERTEX = """
 #version 330
@@ -84,23 +85,6 @@ def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     return (vn / np.maximum(norm, 1e-12)).astype(np.float32)
 
 
-def projection_matrix(K: np.ndarray, H: int, W: int, near: float, far: float) -> np.ndarray:
-    """OpenGL clip matrix [4, 4] for camera coordinates (looking down -z) and pixel intrinsics K.
-
-    Pixel u = K00 X/Z + cx (K00 < 0) maps to x_ndc = 2u/W - 1; v (down) maps to
-    y_ndc = 1 - 2v/H; w_clip = -Z.
-    """
-    P = np.zeros((4, 4))
-    P[0, 0] = -2.0 * K[0, 0] / W
-    P[0, 2] = 1.0 - 2.0 * K[0, 2] / W
-    P[1, 1] = 2.0 * K[1, 1] / H
-    P[1, 2] = 2.0 * K[1, 2] / H - 1.0
-    P[2, 2] = -(far + near) / (far - near)
-    P[2, 3] = -2.0 * far * near / (far - near)
-    P[3, 2] = -1.0
-    return P
-
-
 class MeshRasterizer:
     """Renders meshes at (H, W); keeps one EGL context, program and framebuffer."""
 
@@ -167,7 +151,7 @@ class MeshRasterizer:
         data = np.concatenate([cam, normals, np.asarray(colors, np.float64)], 1).astype(np.float32)
         self._buffers(len(vertices), faces)
         self._vbo.write(data.tobytes())
-        P = projection_matrix(np.asarray(K, np.float64), self.H, self.W, self.near, self.far)
+        P = gl_projection(np.asarray(K, np.float64), self.H, self.W, self.near, self.far)
         self.prog["proj"].write(P.T.astype(np.float32).tobytes())  # GL matrices are column-major
 
         self.fbo.use()

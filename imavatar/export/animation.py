@@ -15,20 +15,14 @@ FPS = 25.0
 
 def read_flame_params(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
     """A flame_params.json file (or the sequence folder holding one) ->
-    expression [T, 50], pose [T, 15]; images are not needed."""
-    from ..data.format import JSON_NAME, read_sequence
+    expression [T, 50], pose [T, 15] in float64; images are not needed."""
+    from ..data.format import read_parameters
 
-    path = Path(path)
-    if path.is_dir():
-        folder, name = path, JSON_NAME
-    elif path.is_file():
-        folder, name = path.parent, path.name
-    else:
-        raise ImavatarError(f"--animation {path}: file not found (expected a flame_params.json or its folder)")
-    seq = read_sequence(folder, json_name=name, check_images="none")
-    expr = np.stack([f.expression for f in seq.frames]).astype(np.float64)
-    pose = np.stack([f.pose for f in seq.frames]).astype(np.float64)
-    return expr, pose
+    try:
+        expr, pose = read_parameters(path)
+    except ImavatarError as err:
+        raise ImavatarError(f"--animation: {err}") from None
+    return expr.astype(np.float64), pose.astype(np.float64)
 
 
 def continuous_quaternions(R: np.ndarray) -> np.ndarray:

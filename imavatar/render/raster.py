@@ -13,7 +13,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from ..data.camera import pixel_grid, pixel_rays, world_to_camera
+from ..data.camera import gl_projection, pixel_grid, pixel_rays, world_to_camera
 from ..errors import ImavatarError
 from .raycast import raycast_bruteforce
 
@@ -29,23 +29,6 @@ FRAGMENT_SHADER = """
 out int tri_id;
 void main() { tri_id = gl_PrimitiveID + 1; }  // 0 = background
 """
-
-
-def projection_from_K(K: np.ndarray, H: int, W: int, near: float, far: float) -> np.ndarray:
-    """OpenGL projection matching pixel intrinsics K (K00 < 0, camera looks down -z).
-
-    Maps u = K00 X/Z + cx to x_ndc = 2u/W - 1 and v = K11 Y/Z + cy to y_ndc = 1 - 2v/H
-    (v grows downwards), with w = -Z.
-    """
-    P = np.zeros((4, 4))
-    P[0, 0] = -2 * K[0, 0] / W
-    P[0, 2] = 1 - 2 * K[0, 2] / W
-    P[1, 1] = 2 * K[1, 1] / H
-    P[1, 2] = 2 * K[1, 2] / H - 1
-    P[2, 2] = -(far + near) / (far - near)
-    P[2, 3] = -2 * far * near / (far - near)
-    P[3, 2] = -1
-    return P
 
 
 def _check(verts: Tensor, faces: Tensor, world_mat: Tensor, K: Tensor) -> None:
@@ -110,7 +93,7 @@ class GLRasterizer:
         far = max(float(depth.max()) * 1.5, near * 2)
         view = np.eye(4)
         view[:3] = world_mat.double().cpu().numpy()
-        mvp = projection_from_K(K.double().cpu().numpy(), H, W, near, far) @ view
+        mvp = gl_projection(K.double().cpu().numpy(), H, W, near, far) @ view
         vbo = ctx.buffer(verts.detach().float().cpu().numpy().astype("f4").tobytes())
         ibo = ctx.buffer(faces.cpu().numpy().astype("i4").tobytes())
         vao = ctx.vertex_array(self.prog, [(vbo, "3f", "in_pos")], index_buffer=ibo)

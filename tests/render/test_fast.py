@@ -5,7 +5,8 @@ from imavatar.data.camera import pixel_grid, pixel_rays, project
 from imavatar.errors import ImavatarError
 from imavatar.fields import SphereSDF, preset
 from imavatar.render import ImplicitAvatar, Rays, Renderer, TracerConfig, build_coarse_mesh, trace_dense
-from imavatar.render.raster import CPURasterizer, GLRasterizer, projection_from_K
+from imavatar.data.camera import gl_projection
+from imavatar.render.raster import CPURasterizer, GLRasterizer
 from imavatar.render.raycast import raycast_bruteforce
 
 
@@ -47,7 +48,7 @@ def test_projection_matches_the_camera_convention(camera):
     pts = torch.tensor([[0.2, -0.1, 0.3], [-0.3, 0.25, -0.2]])
     uv = project(pts[None], world_mat[None], K[None])[0]
     cam = pts @ world_mat[:3, :3].t() + world_mat[:3, 3]
-    P = torch.tensor(projection_from_K(K.double().numpy(), 40, 40, 1.0, 10.0), dtype=torch.float32)
+    P = torch.tensor(gl_projection(K.double().numpy(), 40, 40, 1.0, 10.0), dtype=torch.float32)
     clip = torch.cat([cam, torch.ones(2, 1)], 1) @ P.t()
     ndc = clip[:, :2] / clip[:, 3:]
     torch.testing.assert_close(ndc[:, 0], 2 * uv[:, 0] / 40 - 1)
