@@ -15,7 +15,7 @@ from imavatar.train.trainer import Trainer
 
 FLAGS = dict(resolution=32, rays=128, ckpt_every=1, val_every=1000, mesh_refresh_every=4, mesh_resolution=32,
              eikonal_points=32, lr=1e-3)
-ITERS = 8
+ITERS = 40
 
 
 def _cli(data, run, resume: bool) -> list:
@@ -44,8 +44,8 @@ def test_kill_9_then_resume_matches_uninterrupted(tiny_dataset, tmp_path):
         start = _steps_logged(run)
         deadline = time.time() + 120
         while proc.poll() is None and _steps_logged(run) <= start and time.time() < deadline:
-            time.sleep(0.05)
-        time.sleep(rng.uniform(0.0, 1.5))  # somewhere inside a step or a checkpoint write
+            time.sleep(0.01)
+        time.sleep(rng.uniform(0.0, 0.4))  # somewhere inside a step or a checkpoint write
         if proc.poll() is None:
             proc.send_signal(signal.SIGKILL)
             kills += 1
