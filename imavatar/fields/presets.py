@@ -90,7 +90,9 @@ def cpu() -> FieldsConfig:
     """Small networks for a 2-core CPU (see benchmarks/bench_tracer.py for timings)."""
     return FieldsConfig(
         name="cpu",
-        geometry=GeometryConfig(n_layers=4, hidden=128, feature_dim=32),
+        # 4 frequencies, not 6: within a CPU budget the canonical surface stays smoother
+        # (test normal error 35 vs 42 degrees after 4 minutes, benchmarks/README.md)
+        geometry=GeometryConfig(n_layers=4, hidden=128, feature_dim=32, n_freqs=4),
         deformation=DeformationConfig(n_layers=3, hidden=64),
         texture=TextureConfig(n_layers=3, hidden=128),
     )
