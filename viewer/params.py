@@ -18,6 +18,7 @@ import numpy as np
 
 from imavatar.errors import ImavatarError
 from imavatar.morphable import JOINT_NAMES, N_EXPR, N_POSE
+from imavatar.morphable.params import parse_float
 
 AXES = ("pitch", "yaw", "roll")  # x, y, z
 JOINT_ALIASES = {"head": "global", "neck": "neck", "jaw": "jaw", "eye_l": "eye_l", "eye_r": "eye_r"}
@@ -93,13 +94,7 @@ class AvatarState:
 
 
 def parse_value(text: str, name: str, where: str = "--set") -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise ImavatarError(f"{where} {name}: '{text}' is not a number") from None
-    if not math.isfinite(value):
-        raise ImavatarError(f"{where} {name}: value must be finite, got '{text}'")
-    return value
+    return parse_float(text, f"{where} {name}")
 
 
 def parse_sets(items: list[str] | None) -> list[tuple[str, float]]:

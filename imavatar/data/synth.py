@@ -9,7 +9,6 @@ neck_magnitude. The same seed gives the same bytes on the same machine.
 """
 from __future__ import annotations
 
-import shutil
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -22,7 +21,8 @@ from ..morphable.head import MorphableHead
 from ..morphable.spec import HeadSpec
 from . import images as io
 from .camera import DEFAULT_DISTANCE, default_world_mat, intrinsics_matrix, pixels_to_keypoints, project
-from .format import Frame, Sequence, bbox_from_keypoints, write_sequence
+from .format import JSON_NAME, Frame, Sequence, bbox_from_keypoints, write_sequence
+from .output import replace_own_folder
 from .raster import MeshRasterizer
 from .trajectory import MotionConfig, extrapolation_trajectory, magnitudes, train_trajectory
 
@@ -55,19 +55,7 @@ def synthetic_intrinsics(vertices: np.ndarray, fill: float, distance: float = DE
 
 
 def _prepare_dir(path: Path, overwrite: bool) -> None:
-    if path.exists() and any(path.iterdir()):
-        if not overwrite:
-            raise ImavatarError(f"{path}: folder exists and is not empty (pass --overwrite to replace it)")
-        import json
-        meta = path / "flame_params.json"
-        try:
-            ours = MARKER in json.loads(meta.read_text())
-        except (OSError, ValueError):
-            ours = False
-        if not ours:
-            raise ImavatarError(f"{path}: refusing to overwrite a folder that this generator did not write")
-        shutil.rmtree(path)
-    path.mkdir(parents=True, exist_ok=True)
+    replace_own_folder(path, overwrite, path / JSON_NAME, MARKER, "this generator")
 
 
 def _write_ply(path: Path, vertices: np.ndarray, faces: np.ndarray) -> None:

@@ -33,7 +33,8 @@ def check_params(expression: Tensor, pose: Tensor, where: str = "parameters") ->
         raise ImavatarError(f"{where}: 'pose' contains NaN or inf")
 
 
-def _float(text: str, what: str) -> float:
+def parse_float(text: str, what: str) -> float:
+    """A finite number from CLI text; the error names `what`."""
     try:
         value = float(text)
     except ValueError:
@@ -52,7 +53,7 @@ def parse_expression(items: list[str] | None) -> Tensor:
         k, v = item.split("=", 1)
         if not k.strip().isdigit() or not 0 <= int(k) < N_EXPR:
             raise ImavatarError(f"--expression: index must be an integer in [0, {N_EXPR}), got '{k}'")
-        expr[int(k)] = _float(v, f"--expression {k}")
+        expr[int(k)] = parse_float(v, f"--expression {k}")
     return expr
 
 
@@ -69,5 +70,5 @@ def parse_pose(items: list[str] | None, base: Tensor | None = None) -> Tensor:
         if len(parts) != 3:
             raise ImavatarError(f"--pose {name}: expected 3 comma-separated values, got '{vals}'")
         j = JOINT_NAMES.index(name)
-        pose[3 * j:3 * j + 3] = torch.tensor([_float(p, f"--pose {name}") for p in parts])
+        pose[3 * j:3 * j + 3] = torch.tensor([parse_float(p, f"--pose {name}") for p in parts])
     return pose

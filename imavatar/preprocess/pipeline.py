@@ -7,8 +7,6 @@ Frames where no face is found are reported and left out of the json.
 """
 from __future__ import annotations
 
-import json
-import shutil
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -20,6 +18,7 @@ from PIL import Image
 from ..data import images as io
 from ..data.camera import intrinsics_matrix, project
 from ..data.format import JSON_NAME, Frame, Sequence, bbox_from_keypoints, write_sequence
+from ..data.output import replace_own_folder
 from ..errors import ImavatarError
 from ..morphable.head import MorphableHead
 from ..morphable.spec import HeadSpec
@@ -63,19 +62,7 @@ class PreprocessConfig:
 
 def prepare_out(out: Path, overwrite: bool) -> None:
     """Refuse to clobber a folder this command did not write."""
-    if out.exists() and not out.is_dir():
-        raise ImavatarError(f"{out}: exists and is not a folder")
-    if out.exists() and any(out.iterdir()):
-        if not overwrite:
-            raise ImavatarError(f"{out}: folder exists and is not empty (pass --overwrite to replace it)")
-        try:
-            ours = MARKER in json.loads((out / "train" / JSON_NAME).read_text())
-        except (OSError, ValueError):
-            ours = False
-        if not ours:
-            raise ImavatarError(f"{out}: refusing to overwrite a folder that `imavatar preprocess` did not write")
-        shutil.rmtree(out)
-    out.mkdir(parents=True, exist_ok=True)
+    replace_own_folder(out, overwrite, out / "train" / JSON_NAME, MARKER, "`imavatar preprocess`")
 
 
 def split_by_time(times: np.ndarray, test_from: float | None) -> np.ndarray:
