@@ -36,10 +36,7 @@ def run(args) -> int:
     from imavatar.train.model_io import load_trained_avatar, resolve_device
 
     trained = load_trained_avatar(args.checkpoint, resolve_device(args.device))
-    res = args.res
-    if res is None:
-        from imavatar.train.checkpoint import load_checkpoint
-        res = int(load_checkpoint(args.checkpoint)["config"]["resolution"])
+    res = args.res or int(trained.config["resolution"])
     metrics = evaluate(trained, args.data, args.split, res, args.tracer, max_frames=args.max_frames,
                        image_dir=args.images, progress=not args.quiet)
     out = Path(args.out)

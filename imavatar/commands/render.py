@@ -31,15 +31,13 @@ def run(args) -> int:
     from imavatar.data.locate import open_split
     from imavatar.errors import ImavatarError
     from imavatar.render.renderer import Renderer, render_image
-    from imavatar.train.checkpoint import load_checkpoint
     from imavatar.train.model_io import load_trained_avatar, resolve_device
     from imavatar.train.validation import normals_to_rgb, to_uint8
 
     device = resolve_device(args.device)
     trained = load_trained_avatar(args.checkpoint, device)
     avatar = trained.avatar
-    state = load_checkpoint(args.checkpoint)
-    res = args.res or int(state["config"]["resolution"])
+    res = args.res or int(trained.config["resolution"])
     sp = open_split(args.data, args.split)
     items = sp.items[: args.max_frames] if args.max_frames else sp.items
     renderer = Renderer(avatar, args.tracer, trained.tracer)
@@ -47,7 +45,9 @@ def run(args) -> int:
     (out / "rgb").mkdir(parents=True, exist_ok=True)
     (out / "normal").mkdir(parents=True, exist_ok=True)
     frames = []
-    own_intr = torch.tensor(state["intrinsics"], dtype=torch.float32)
+    if args.own_camera and trained.intrinsics is None:
+        raise ImavatarError(f"{args.checkpoint}: records no training camera; drop --own-camera")
+    own_intr = torch.as_tensor(trained.intrinsics) if args.own_camera else None
     for i, (s, f) in enumerate(tqdm(items, desc="render")):
         seq = sp.sequences[s]
         fr = seq.frames[f]

@@ -54,6 +54,8 @@ class TrainedAvatar:
     train_pose: np.ndarray  # [F, 15]
     coarse_mesh: object | None  # the fast path's last mesh, if saved
     path: Path
+    config: dict  # the TrainConfig it was trained with (resolution, ...)
+    intrinsics: np.ndarray | None  # [4] the training camera
 
 
 def avatar_from_state(state: dict, path: str | Path = "checkpoint", device="cpu") -> TrainedAvatar:
@@ -80,6 +82,8 @@ def avatar_from_state(state: dict, path: str | Path = "checkpoint", device="cpu"
         train_pose=np.asarray(dist.get("pose", np.zeros((0, 15))), np.float32),
         coarse_mesh=(state.get("fast_path") or {}).get("mesh"),
         path=path,
+        config=dict(state.get("config", {})),
+        intrinsics=np.asarray(state["intrinsics"], np.float32) if "intrinsics" in state else None,
     )
 
 

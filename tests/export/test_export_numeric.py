@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 import torch
 import trimesh
-from conftest import Glb, make_checkpoint
+from export_helpers import Glb, make_checkpoint
 from scipy.spatial.transform import Rotation
 
 from imavatar.cli import main

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import CHROMIUM, WEB, have_web
+from export_helpers import CHROMIUM, WEB, have_web
 from PIL import Image
 from test_export_numeric import export, write_flame_params
 

@@ -53,3 +53,4 @@ def deformed_scene(toy_head):
     expr[0, :10] = 1.0
     expr[1, :10] = -1.5
     return av, av.condition(expr, pose)
+

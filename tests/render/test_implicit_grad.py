@@ -1,8 +1,8 @@
 """Eq. 10: analytic gradients of the canonical point against central finite differences (float64)."""
 import torch
 
-from imavatar.fields import DeformationConfig, FieldsConfig, GeometryConfig, TextureConfig
-from imavatar.render import ImplicitAvatar, Rays, TracerConfig, trace_dense
+from render_helpers import tiny_float64_avatar
+from imavatar.render import Rays, TracerConfig, trace_dense
 from imavatar.render.constraints import nonsurface_constraints
 from imavatar.render.fast import refine_surface
 from imavatar.render.implicit_grad import attach_nonsurface_gradient, attach_surface_gradient
@@ -12,13 +12,8 @@ TIGHT = TracerConfig(newton_steps=60, newton_tol=1e-13)
 
 
 def _tiny(toy_head):
-    torch.manual_seed(0)
-    cfg = FieldsConfig("tiny", GeometryConfig(n_layers=2, hidden=16, feature_dim=4, n_freqs=2),
-                       DeformationConfig(n_layers=2, hidden=16), TextureConfig(n_layers=2, hidden=16, n_freqs=2))
-    av = ImplicitAvatar(toy_head.double(), cfg).double()
+    av = tiny_float64_avatar(toy_head, seed=0, skin_std=0.3, blend_std=0.01)
     with torch.no_grad():
-        av.deformer.field.skinning.weight.normal_(0, 0.3)
-        av.deformer.field.blendshapes.weight.normal_(0, 0.01)
         for p in av.texture.parameters():
             p.add_(0.1 * torch.randn_like(p))
     expr, pose = av.head.zeros(1)

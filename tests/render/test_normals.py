@@ -1,18 +1,12 @@
 """Eq. 6: the deformed normal against finite differences of the deformed surface."""
 import torch
 
-from imavatar.fields import DeformationConfig, FieldsConfig, GeometryConfig, TextureConfig
-from imavatar.render import ImplicitAvatar, deformed_normal
+from render_helpers import tiny_float64_avatar
+from imavatar.render import deformed_normal
 
 
 def _avatar(toy_head):
-    torch.manual_seed(1)
-    cfg = FieldsConfig("tiny", GeometryConfig(n_layers=2, hidden=16, feature_dim=4, n_freqs=2),
-                       DeformationConfig(n_layers=2, hidden=16), TextureConfig(n_layers=2, hidden=16, n_freqs=2))
-    av = ImplicitAvatar(toy_head.double(), cfg).double()
-    with torch.no_grad():
-        av.deformer.field.skinning.weight.normal_(0, 0.5)
-        av.deformer.field.blendshapes.weight.normal_(0, 0.05)
+    av = tiny_float64_avatar(toy_head, seed=1, skin_std=0.5, blend_std=0.05)
     expr, pose = av.head.zeros(1)
     expr[0, :3] = torch.tensor([2.0, -1.0, 1.5], dtype=torch.float64)
     pose[0, 3:9] = torch.tensor([0.3, -0.4, 0.1, 0.4, 0.0, 0.0], dtype=torch.float64)

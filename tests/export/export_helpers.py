@@ -1,0 +1,140 @@
+"""Fixtures of the export tests: a small FLAME-structured head, a checkpoint of it, and a
+glTF reader written from the specification (so the tests do not trust the writer's library)."""
+from __future__ import annotations
+
+import json
+import shutil
+import struct
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+import trimesh
+
+from imavatar.morphable import N_EXPR, N_POSE_FEATURES, HeadSpec
+
+WEB = Path(__file__).parent / "web"
+CHROMIUM = Path("/usr/bin/chromium")
+RADIUS = 0.08  # metres
+
+
+def _bump(v: np.ndarray, centre, width: float) -> np.ndarray:
+    w = np.exp(-((v - np.asarray(centre) * RADIUS) ** 2).sum(1) / (2 * (width * RADIUS) ** 2))
+    return np.where(w < 1e-3, 0.0, w)
+
+
+def small_head_spec(seed: int = 0) -> HeadSpec:
+    """An icosphere head (642 vertices): jaw skinned below the mouth, neck at the bottom, two
+    eye patches; expression 0 opens the mouth corners; every pose feature has a smooth
+    corrective; the joints are regressed from broad regions, so they move with expression.
+    At most three joints influence a vertex (so four-influence skinning is exact)."""
+    rng = np.random.default_rng(seed)
+    ico = trimesh.creation.icosphere(subdivisions=3, radius=RADIUS)
+    v, f = np.asarray(ico.vertices), np.asarray(ico.faces, np.int64)
+    V = len(v)
+    x, y, z = (v / RADIUS).T
+    jaw = np.clip((-0.2 - y) / 0.3, 0, 1) * np.clip((z + 0.2) / 0.4, 0, 1)
+    neck = np.clip((-0.7 - y) / 0.25, 0, 1) * (1 - jaw)
+    eye_l, eye_r = (np.clip(1.4 - 5 * np.linalg.norm(v / RADIUS - [sx * 0.4, 0.35, 0.85], axis=1), 0, 1)
+                    for sx in (1, -1))
+    rest = np.clip(1 - jaw - neck - eye_l - eye_r, 0, None)
+    W = np.stack([rest, neck, jaw, eye_l, eye_r], 1)
+    W /= W.sum(1, keepdims=True)
+    expr = np.zeros((V, N_EXPR, 3))
+    mouth = _bump(v, [0, -0.4, 0.9], 0.3)
+    expr[:, 0] = 0.012 * mouth[:, None] * np.stack([np.sign(x), np.ones(V), np.zeros(V)], 1)
+    for k in range(1, N_EXPR):
+        c = rng.normal(size=3)
+        expr[:, k] = 0.004 * _bump(v, c / np.linalg.norm(c), 0.35)[:, None] * rng.normal(size=3)
+    pose_dirs = 0.003 * rng.normal(size=(1, N_POSE_FEATURES, 3)) * _bump(v, [0, -0.5, 0.7], 0.5)[:, None, None]
+    J = np.zeros((5, V))
+    for j, region in enumerate([np.ones(V), neck + 0.2, jaw + mouth + 0.1, eye_l + 0.05, eye_r + 0.05]):
+        J[j] = region / region.sum()
+    colors = np.stack([0.75 + 0.2 * y, 0.55 + 0.2 * x, 0.45 + 0.2 * z], 1).clip(0, 1)
+    lips = np.clip(2 * mouth - 0.6, 0, 1)[:, None]  # dark lips, so a screenshot shows the mouth move
+    colors = (1 - lips) * colors + lips * np.array([0.45, 0.05, 0.1])
+    f32 = lambda a: np.asarray(a, np.float32)  # noqa: E731
+    return HeadSpec(v_template=f32(v), faces=f, expr_dirs=f32(expr), pose_dirs=f32(pose_dirs), weights=f32(W),
+                    j_regressor=f32(J), lmk_faces=np.arange(68) * 13 % len(f),
+                    lmk_bary=np.full((68, 3), 1 / 3, np.float32), colors=f32(colors), name="export-sphere")
+
+
+@pytest.fixture(scope="session")
+def head_spec() -> HeadSpec:
+    return small_head_spec()
+
+
+@pytest.fixture(scope="session")
+def head_npz(tmp_path_factory, head_spec) -> Path:
+    path = tmp_path_factory.mktemp("head") / "head.npz"
+    head_spec.save_npz(path)
+    return path
+
+
+def make_checkpoint(path: Path, spec: HeadSpec, sparse: bool = True, seed: int = 0) -> Path:
+    """A cpu-preset avatar of the spec with random (untrained) but non-trivial E, P, W.
+
+    sparse: switch eye_r off (softmax logit -40) as training against FLAME's sparse weights
+    would, so four skinning influences carry the whole weight."""
+    from imavatar.render.config import TracerConfig
+    from imavatar.train.checkpoint import save_checkpoint
+    from imavatar.train.model_io import build_avatar
+
+    torch.manual_seed(seed)
+    avatar = build_avatar(spec, "cpu")
+    with torch.no_grad():
+        for p in avatar.deformer.parameters():
+            p.add_(0.05 * torch.randn_like(p))
+        if sparse:
+            avatar.deformer.field.skinning.bias[4] = -2.0
+    state = {"head": spec.to_arrays(), "fields": avatar.config.to_dict(), "model": avatar.state_dict(),
+             "tracer": TracerConfig().to_dict(), "step": 1}
+    save_checkpoint(path, state)
+    return path
+
+
+@pytest.fixture(scope="session")
+def checkpoint(tmp_path_factory, head_spec) -> Path:
+    return make_checkpoint(tmp_path_factory.mktemp("run") / "ckpt.pt", head_spec)
+
+
+# ------------------------------------------------------------------ reading a .glb by the spec
+COMPONENTS = {5121: np.uint8, 5123: np.uint16, 5125: np.uint32, 5126: np.float32}
+WIDTH = {"SCALAR": 1, "VEC2": 2, "VEC3": 3, "VEC4": 4, "MAT4": 16}
+
+
+class Glb:
+    """The JSON chunk and accessors of a binary glTF, read from the container format."""
+
+    def __init__(self, path: Path):
+        data = Path(path).read_bytes()
+        magic, version, length = struct.unpack_from("<4sII", data, 0)
+        assert magic == b"glTF" and version == 2 and length == len(data)
+        n, kind = struct.unpack_from("<I4s", data, 12)
+        assert kind == b"JSON"
+        self.json = json.loads(data[20:20 + n])
+        m, kind = struct.unpack_from("<I4s", data, 20 + n)
+        assert kind == b"BIN\x00"
+        self.bin = data[28 + n:28 + n + m]
+
+    def accessor(self, index: int) -> np.ndarray:
+        acc = self.json["accessors"][index]
+        view = self.json["bufferViews"][acc["bufferView"]]
+        start = view.get("byteOffset", 0) + acc.get("byteOffset", 0)
+        k = WIDTH[acc["type"]]
+        arr = np.frombuffer(self.bin, COMPONENTS[acc["componentType"]], acc["count"] * k, start)
+        return arr.reshape(acc["count"], k) if k > 1 else arr
+
+    @property
+    def primitive(self) -> dict:
+        return self.json["meshes"][0]["primitives"][0]
+
+
+def have_web() -> tuple[bool, str]:
+    if shutil.which("node") is None:
+        return False, "node is not installed (run scripts/setup_web.sh)"
+    for pkg in ("three", "gltf-validator"):
+        if not (WEB / "node_modules" / pkg / "package.json").is_file():
+            return False, f"tests/export/web/node_modules/{pkg} is missing (run scripts/setup_web.sh)"
+    return True, ""
