@@ -1,12 +1,14 @@
 """Long videos in bounded memory: peak RSS and training speed against the number of frames.
 
-    python benchmarks/bench_memory.py [--frames 5000] [--res 512] [--steps 20] [--json out.json]
+    python benchmarks/bench_memory.py [--frames 5000] [--res 512] [--train-res 64,512] [--steps 20] [--json out.json]
 
 Synthesises (once, cached in --data-dir) a subject with --frames training frames at --res
-pixels, then in a fresh process per size trains the `cpu` preset for --steps steps and
-reports the peak resident memory and steps/s. Images are decoded once, resized to the
-training resolution and cached as uint8, so memory grows with frames x train_res^2 x 4
-bytes, not with the source resolution; the step time must not depend on the frame count.
+pixels, then in a fresh process per (size, training resolution) trains the `cpu` preset for
+--steps steps, saves, and evaluates a few frames of the same split, reporting the peak
+resident memory of training and of training + evaluation, and steps/s. Frames are resized
+to the training resolution and cached as uint8 while the split fits the dataset's cache
+budget (2 GB), and decoded on access beyond it; evaluation reads each frame once. The step
+time must not depend on the frame count.
 """
 from __future__ import annotations
 
@@ -22,7 +24,10 @@ CHILD = r"""
 import json, resource, sys, time, shutil
 from imavatar.train.config import TrainConfig
 from imavatar.train.trainer import Trainer
+from imavatar.train.model_io import load_trained_avatar
+from imavatar.eval.evaluate import evaluate
 data, run, steps, res = sys.argv[1], sys.argv[2], int(sys.argv[3]), int(sys.argv[4])
+rss = lambda: resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
 shutil.rmtree(run, ignore_errors=True)
 t0 = time.perf_counter()
 trainer = Trainer(data, run, TrainConfig(resolution=res, val_every=10**9, ckpt_every=10**9), progress=False)
@@ -32,8 +37,13 @@ t0 = time.perf_counter()
 for _ in range(steps):
     trainer.train_step()
 step_s = (time.perf_counter() - t0) / steps
-print(json.dumps({"peak_rss_gb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20,
-                  "steps_per_s": 1 / step_s, "load_s": load_s, "frames": len(trainer.dataset)}))
+train_rss, cached = rss(), trainer.dataset.cached
+trainer.save()
+del trainer
+evaluate(load_trained_avatar(run + "/ckpt.pt"), data, split="train", resolution=min(res, 128), max_frames=3,
+         mesh_resolution=32, progress=False)
+print(json.dumps({"peak_rss_gb": rss(), "train_peak_rss_gb": train_rss, "steps_per_s": 1 / step_s,
+                  "load_s": load_s, "cached": cached}))
 """
 
 
@@ -57,7 +67,7 @@ def main() -> int:
     p.add_argument("--frames", type=int, default=5000)
     p.add_argument("--small-frames", type=int, default=200, help="the comparison size for step-time independence")
     p.add_argument("--res", type=int, default=512)
-    p.add_argument("--train-res", type=int, default=64)
+    p.add_argument("--train-res", default="64,512", help="comma list of training resolutions")
     p.add_argument("--steps", type=int, default=20)
     p.add_argument("--data-dir", default="benchmarks/_data")
     p.add_argument("--json")
@@ -67,19 +77,23 @@ def main() -> int:
     for frames in (args.small_frames, args.frames):
         data = root / f"mem_{frames}_{args.res}"
         synth_s = synth(data, frames, args.res)
-        row = {"frames": frames, "res": args.res, "synth_s": synth_s, **measure(data, args.steps, args.train_res)}
-        rows.append(row)
-    big, small = rows[-1], rows[0]
-    result = {"frames": big["frames"], "res": args.res, "peak_rss_gb": big["peak_rss_gb"],
-              "steps_per_s": big["steps_per_s"], "synth_s": big["synth_s"], "load_s": big["load_s"],
-              "steps_per_s_small": small["steps_per_s"], "peak_rss_gb_small": small["peak_rss_gb"],
-              "step_time_ratio": small["steps_per_s"] / big["steps_per_s"]}
-    print(f"{'frames':>7} {'res':>5} {'synth s':>8} {'load s':>7} {'peak RSS GB':>12} {'steps/s':>8}")
+        for train_res in (int(r) for r in args.train_res.split(",")):
+            rows.append({"frames": frames, "res": args.res, "train_res": train_res, "synth_s": synth_s,
+                         **measure(data, args.steps, train_res)})
+    big = [r for r in rows if r["frames"] == args.frames]
+    result = {"frames": args.frames, "res": args.res, "peak_rss_gb": max(r["peak_rss_gb"] for r in big),
+              "steps_per_s": big[0]["steps_per_s"], "synth_s": big[0]["synth_s"], "rows": rows,
+              "step_time_ratio": {r["train_res"]: s["steps_per_s"] / r["steps_per_s"]
+                                  for r in big for s in rows if s["frames"] == args.small_frames
+                                  and s["train_res"] == r["train_res"]}}
+    print(f"{'frames':>7} {'res':>5} {'train res':>9} {'cached':>6} {'synth s':>8} {'load s':>7} "
+          f"{'train RSS GB':>12} {'+eval RSS GB':>12} {'steps/s':>8}")
     for r in rows:
-        print(f"{r['frames']:>7} {r['res']:>5} {r['synth_s']:>8.1f} {r['load_s']:>7.1f} {r['peak_rss_gb']:>12.2f} "
-              f"{r['steps_per_s']:>8.3f}")
-    print(f"step time {args.frames} frames / {args.small_frames} frames: {result['step_time_ratio']:.2f}x "
-          f"(target ~1); peak RSS target <= 4 GB: {'met' if result['peak_rss_gb'] <= 4 else 'NOT met'}")
+        print(f"{r['frames']:>7} {r['res']:>5} {r['train_res']:>9} {str(r['cached']):>6} {r['synth_s']:>8.1f} "
+              f"{r['load_s']:>7.1f} {r['train_peak_rss_gb']:>12.2f} {r['peak_rss_gb']:>12.2f} {r['steps_per_s']:>8.3f}")
+    ratios = ", ".join(f"{k} px {v:.2f}x" for k, v in result["step_time_ratio"].items())
+    print(f"step time {args.frames} frames / {args.small_frames} frames: {ratios} (target ~1); "
+          f"peak RSS target <= 4 GB: {'met' if result['peak_rss_gb'] <= 4 else 'NOT met'}")
     if args.json:
         Path(args.json).write_text(json.dumps(result, indent=2))
     return 0

@@ -3,7 +3,8 @@
 Images are resized once to the requested resolution and kept as uint8 (masks as
 bool) in memory; each item converts its frame to float tensors, so memory grows
 with 3-4 bytes per pixel and frame rather than 12+. With cache=False every item
-reads its files again, which keeps very long videos bounded in memory.
+reads its files again, which keeps very long videos bounded in memory; the default
+("auto") caches only when the whole split fits in `cache_budget_gb`.
 """
 from __future__ import annotations
 
@@ -16,6 +17,9 @@ from . import images as io
 from .camera import intrinsics_matrix
 from .format import EXTRA_FOLDERS, Sequence
 from .splits import Split, split_from_sequences
+
+CACHE_BUDGET_GB = 2.0  # "auto" caching keeps at most this much decoded frame data in memory
+EXTRA_BYTES = {"normal": 3, "depth": 4}  # per pixel, as cached
 
 
 def _size(resolution) -> tuple[int, int] | None:
@@ -33,9 +37,11 @@ class FrameDataset(Dataset):
     """Frames of a split, each as a dict of tensors (see __getitem__)."""
 
     def __init__(self, split: Split | Sequence | list[Sequence], resolution: int | tuple[int, int] | None = None,
-                 cache: bool = True, white_background: bool = True, load_extras: bool = True,
-                 progress: bool = True):
+                 cache: bool | str = "auto", white_background: bool = True, load_extras: bool = True,
+                 progress: bool = True, cache_budget_gb: float = CACHE_BUDGET_GB):
         """resolution: S or (H, W) of the returned images (None: each sequence's own).
+        cache: True (decode every frame once, keep uint8), False (decode on access) or
+        "auto" (cache when `cache_bytes()` <= cache_budget_gb).
         white_background: paint pixels outside the mask white, as the authors' loader does.
         load_extras: also return normal/ and depth/ ground truth where the folders exist."""
         if isinstance(split, Sequence):
@@ -49,6 +55,11 @@ class FrameDataset(Dataset):
         self.white_background = white_background
         self.extras = [[d for d in EXTRA_FOLDERS if load_extras and seq.has_folder(d)] for seq in split.sequences]
         self._cache: dict[tuple[int, int], dict] | None = None
+        if cache == "auto":
+            cache = self.cache_bytes() <= cache_budget_gb * 2 ** 30
+        elif not isinstance(cache, bool):
+            raise ImavatarError(f"dataset: cache must be True, False or 'auto', got {cache!r}")
+        self.cached = cache
         if cache:
             from tqdm import tqdm
             self._cache = {}
@@ -57,6 +68,14 @@ class FrameDataset(Dataset):
 
     def __len__(self) -> int:
         return len(self.split)
+
+    def cache_bytes(self) -> int:
+        """Memory the decoded uint8 cache of every frame would take."""
+        total = 0
+        for s, n in zip(*np.unique([s for s, _ in self.split.items], return_counts=True)):
+            H, W = self.output_size(int(s))
+            total += int(n) * H * W * (4 + sum(EXTRA_BYTES[d] for d in self.extras[int(s)]))
+        return total
 
     def output_size(self, s: int) -> tuple[int, int]:
         """(H, W) of the items of sequence s."""

@@ -5,6 +5,8 @@ One draw at `supersample` x the output size (odd) gives both
     box-filtered over the s x s samples of each pixel, composited on white;
   - the geometry at the pixel centres (the central sample of each s x s block):
     mask (silhouette), camera-frame normals and z-distance.
+A second, full-screen pass resolves the s x s blocks on the GPU, so only output-size
+images are read back (`resolve_reference` is the readable numpy version, the test oracle).
 The camera follows docs/conventions.md (world_mat world -> OpenGL-like camera, K with K00 < 0).
 """
 from __future__ import annotations
@@ -56,6 +58,34 @@ void main() {
 """
 
 
+# Resolve pass: one fragment per output pixel averages its s x s block (colour) and
+# picks the block's centre sample (geometry, coverage).
+_RESOLVE_VERTEX = """
+#version 330
+in vec2 in_xy;
+void main() { gl_Position = vec4(in_xy, 0.0, 1.0); }
+"""
+
+_RESOLVE_FRAGMENT = """
+#version 330
+uniform sampler2D color_samples;  // premultiplied rgba, background 0
+uniform sampler2D geom_samples;   // normal xyz, z-distance
+uniform int s;
+layout(location = 0) out vec4 out_color;  // rgb composited on white, coverage at the centre
+layout(location = 1) out vec4 out_geom;
+void main() {
+    ivec2 base = ivec2(gl_FragCoord.xy) * s;
+    vec4 sum = vec4(0.0);
+    for (int j = 0; j < s; ++j)
+        for (int i = 0; i < s; ++i) sum += texelFetch(color_samples, base + ivec2(i, j), 0);
+    vec4 avg = sum / float(s * s);
+    ivec2 centre = base + ivec2(s / 2);
+    out_color = vec4(avg.rgb + (1.0 - avg.a), texelFetch(color_samples, centre, 0).a);
+    out_geom = texelFetch(geom_samples, centre, 0);
+}
+"""
+
+
 @dataclass
 class Lights:
     """Directional lights fixed in the camera frame (x right, y up, z towards the viewer)."""
@@ -72,6 +102,25 @@ class RenderOutput:
     mask: np.ndarray  # [H, W] bool, silhouette at the pixel centres
     normal: np.ndarray  # [H, W, 3] float32 unit camera-frame normals facing the camera, 0 outside
     depth: np.ndarray  # [H, W] float32 z-distance (-Z_cam > 0), 0 outside
+
+
+def resolve_reference(color: np.ndarray, geom: np.ndarray, s: int) -> RenderOutput:
+    """The resolve in numpy: color, geom [s*H, s*W, 4] samples (top row first) -> RenderOutput."""
+    H, W = color.shape[0] // s, color.shape[1] // s
+    avg = color.reshape(H, s, W, s, 4).mean(axis=(1, 3))
+    rgb = avg[..., :3] + (1.0 - avg[..., 3:4])  # composite on white
+    centre = geom[s // 2::s, s // 2::s]
+    coverage = color[s // 2::s, s // 2::s, 3]
+    return _output(rgb, coverage, centre)
+
+
+def _output(rgb: np.ndarray, coverage: np.ndarray, centre_geom: np.ndarray) -> RenderOutput:
+    """Resolved [H, W] arrays -> RenderOutput (mask from the centre sample's coverage)."""
+    mask = coverage > 0.5
+    normal = np.where(mask[..., None], centre_geom[..., :3], 0.0)
+    depth = np.where(mask, centre_geom[..., 3], 0.0)
+    return RenderOutput(rgb=np.clip(rgb, 0, 1).astype(np.float32), mask=mask,
+                        normal=normal.astype(np.float32), depth=depth.astype(np.float32))
 
 
 def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
@@ -110,6 +159,16 @@ class MeshRasterizer:
         self.depth_rb = self.ctx.depth_renderbuffer((sW, sH))
         self.fbo = self.ctx.framebuffer(color_attachments=[self.color_tex, self.geom_tex],
                                         depth_attachment=self.depth_rb)
+        self.resolve_prog = self.ctx.program(vertex_shader=_RESOLVE_VERTEX, fragment_shader=_RESOLVE_FRAGMENT)
+        self.resolve_prog["color_samples"].value = 0
+        self.resolve_prog["geom_samples"].value = 1
+        self.resolve_prog["s"].value = self.s
+        self.out_color = self.ctx.texture((self.W, self.H), 4, dtype="f4")
+        self.out_geom = self.ctx.texture((self.W, self.H), 4, dtype="f4")
+        self.out_fbo = self.ctx.framebuffer(color_attachments=[self.out_color, self.out_geom])
+        tri = np.array([[-1.0, -1.0], [3.0, -1.0], [-1.0, 3.0]], dtype=np.float32)  # covers the screen
+        self._quad_vbo = self.ctx.buffer(tri.tobytes())
+        self._quad = self.ctx.vertex_array(self.resolve_prog, [(self._quad_vbo, "2f", "in_xy")])
         self._vbo = self._ibo = self._vao = None
         self._shape = None
 
@@ -140,9 +199,10 @@ class MeshRasterizer:
         self._shape = key
 
     def render(self, vertices: np.ndarray, faces: np.ndarray, colors: np.ndarray, world_mat: np.ndarray,
-               K: np.ndarray) -> RenderOutput:
+               K: np.ndarray, resolve_on_gpu: bool = True) -> RenderOutput:
         """vertices [V, 3] world, faces [F, 3], colors [V, 3] in [0, 1], world_mat [3, 4],
-        K [3, 3] in pixels of the output size."""
+        K [3, 3] in pixels of the output size. resolve_on_gpu=False reads every sample back
+        and resolves with `resolve_reference` (slow; the oracle)."""
         vertices = np.asarray(vertices, dtype=np.float64)
         faces = np.asarray(faces, dtype=np.int64)
         R, t = np.asarray(world_mat, np.float64)[:3, :3], np.asarray(world_mat, np.float64)[:3, 3]
@@ -159,18 +219,15 @@ class MeshRasterizer:
         self.ctx.enable(self.ctx.DEPTH_TEST)
         self.ctx.disable(self.ctx.CULL_FACE)
         self._vao.render()
-        s, H, W = self.s, self.H, self.W
-        color = self._read(self.color_tex)  # [sH, sW, 4], premultiplied (background 0)
-        geom = self._read(self.geom_tex)
-
-        avg = color.reshape(H, s, W, s, 4).mean(axis=(1, 3))
-        rgb = avg[..., :3] + (1.0 - avg[..., 3:4])  # composite on white
-        centre = geom[s // 2::s, s // 2::s]
-        mask = color[s // 2::s, s // 2::s, 3] > 0.5
-        normal = np.where(mask[..., None], centre[..., :3], 0.0)
-        depth = np.where(mask, centre[..., 3], 0.0)
-        return RenderOutput(rgb=np.clip(rgb, 0, 1).astype(np.float32), mask=mask,
-                            normal=normal.astype(np.float32), depth=depth.astype(np.float32))
+        if not resolve_on_gpu:
+            return resolve_reference(self._read(self.color_tex), self._read(self.geom_tex), self.s)
+        self.out_fbo.use()
+        self.ctx.disable(self.ctx.DEPTH_TEST)
+        self.color_tex.use(location=0)
+        self.geom_tex.use(location=1)
+        self._quad.render()
+        color = self._read(self.out_color)  # [H, W, 4]
+        return _output(color[..., :3], color[..., 3], self._read(self.out_geom))
 
     def _read(self, tex) -> np.ndarray:
         sW, sH = tex.size

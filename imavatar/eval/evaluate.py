@@ -55,7 +55,7 @@ def evaluate(trained, data_dir: str | Path, split: str = "test", resolution: int
     if max_frames is not None and len(sp.items) > max_frames:
         step = int(np.ceil(len(sp.items) / max_frames))
         sp.items = sp.items[::step]
-    ds = FrameDataset(sp, resolution=resolution, progress=progress)
+    ds = FrameDataset(sp, resolution=resolution, cache=False, progress=progress)  # one pass: nothing to cache
     renderer = Renderer(avatar, method, trained.tracer)
     baked = None
     has_meshes = any(seq.has_folder("mesh") for seq in sp.sequences)

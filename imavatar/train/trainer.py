@@ -75,7 +75,7 @@ class Trainer:
 
         split = open_split(data_dir, "train")
         self.data_dir = str(data_dir)
-        self.dataset = FrameDataset(split, resolution=cfg.resolution, progress=progress)
+        self.dataset = FrameDataset(split, resolution=cfg.resolution, load_extras=False, progress=progress)
         if state is not None and "head" in state:
             self.spec, self.subject = HeadSpec.from_arrays(state["head"], str(self.ckpt_path)), subject
         else:

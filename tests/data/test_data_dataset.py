@@ -64,6 +64,19 @@ def test_resize_intrinsics_and_uncached(seq_dir):
     assert lazy._cache is None
 
 
+def test_auto_cache_follows_the_memory_budget(seq_dir):
+    seq = read_sequence(seq_dir)
+    ds = FrameDataset(seq, resolution=8, load_extras=False, progress=False)
+    assert ds.cache_bytes() == 4 * 8 * 8 * 4  # rgb + mask bytes x frames
+    assert ds.cached  # tiny: the default caches
+    over = FrameDataset(seq, resolution=8, load_extras=False, progress=False, cache_budget_gb=255 / 2 ** 30)
+    assert not over.cached and over._cache is None
+    for key in ("image", "mask"):
+        assert torch.equal(over[3][key], ds[3][key])
+    with pytest.raises(ImavatarError, match="cache must be"):
+        FrameDataset(seq, cache="yes", progress=False)
+
+
 def test_extras_loaded_when_present(seq_dir):
     rng = np.random.default_rng(0)
     (seq_dir / "normal").mkdir()

@@ -110,3 +110,21 @@ def test_vertex_normals_of_a_sphere_are_radial():
     n = vertex_normals(np.asarray(ico.vertices), np.asarray(ico.faces))
     radial = np.asarray(ico.vertices) / 2.0
     assert np.degrees(np.arccos(np.clip((n * radial).sum(-1), -1, 1))).max() < 1.0  # area weighting on an icosphere: ~0.7 deg
+
+
+@pytest.mark.parametrize("size,s", [((24, 40), 3), ((17, 17), 5), ((9, 12), 1)])
+def test_gpu_resolve_equals_the_numpy_reference(size, s):
+    """The full-screen resolve pass against reading every sample back (non-square, several s)."""
+    ico = trimesh.creation.icosphere(subdivisions=2, radius=R)
+    cols = np.random.default_rng(1).random((len(ico.vertices), 3))
+    world_mat = default_world_mat()
+    K = intrinsics_matrix(torch.tensor([-2.5, 2.5, 0.45, 0.55]), size)
+    args = (np.asarray(ico.vertices), np.asarray(ico.faces), cols, world_mat.numpy(), K.numpy())
+    with MeshRasterizer(size, supersample=s) as r:
+        fast = r.render(*args)
+        ref = r.render(*args, resolve_on_gpu=False)
+    assert fast.rgb.shape == (*size, 3) and fast.mask.any() and not fast.mask.all()
+    np.testing.assert_array_equal(fast.mask, ref.mask)
+    np.testing.assert_allclose(fast.rgb, ref.rgb, atol=1e-6)
+    np.testing.assert_array_equal(fast.normal, ref.normal)
+    np.testing.assert_array_equal(fast.depth, ref.depth)
