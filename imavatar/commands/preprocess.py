@@ -1,15 +1,21 @@
 """`imavatar preprocess`: turn a video of a person (or a folder of frames) into a training dataset."""
 from __future__ import annotations
 
+import os
+
 HELP = "make a training dataset from your own video: crop, masks, landmarks, head tracking"
 
 
 def add_arguments(parser) -> None:
     parser.add_argument("input", metavar="VIDEO_OR_IMAGE_DIR", help="video file or folder of images")
-    parser.add_argument("--out", required=True, metavar="DIR", help="dataset folder (DIR/train, DIR/test, DIR/preview.png)")
+    parser.add_argument("--out", required=True, metavar="DIR",
+                        help="dataset folder (DIR/train, DIR/test, DIR/preview.png or .mp4)")
     group = parser.add_mutually_exclusive_group()
     group.add_argument("--subject", default=None, metavar="builtin:K", help="built-in head K (default builtin:0)")
-    group.add_argument("--flame", default=None, metavar="generic_model.pkl", help="your own FLAME model file")
+    group.add_argument("--flame", default=None, metavar="generic_model.pkl",
+                       help="your own FLAME model file: its shape is fitted to the video (train with the same --flame)")
+    parser.add_argument("--shape-dims", type=int, default=None, metavar="N",
+                        help="FLAME shape components fitted with --flame (0..300, default 100; 0 keeps the mean shape)")
     parser.add_argument("--fps", type=float, default=25.0, help="frames per second taken from the video")
     parser.add_argument("--res", type=int, default=256, help="crop size in pixels (square)")
     cam = parser.add_mutually_exclusive_group()
@@ -20,6 +26,8 @@ def add_arguments(parser) -> None:
                         help="frames from this time on form the test sequence (default: the last 10%%)")
     parser.add_argument("--max-frames", type=int, default=None, help="use only the first N frames")
     parser.add_argument("--iters", type=int, default=None, help="tracking steps (default 500)")
+    parser.add_argument("--preview", choices=("png", "mp4", "both"), default="png",
+                        help="png: a grid of a few frames; mp4: every frame as a video; both (default png)")
     parser.add_argument("--mediapipe-python", default=None, metavar="PATH",
                         help="interpreter with mediapipe==0.10.21 (default: this one or .venv-preprocess)")
     parser.add_argument("--overwrite", action="store_true", help="replace an earlier output of this command")
@@ -40,24 +48,42 @@ def _intrinsics(text: str):
 
 
 def run(args) -> int:
+    from ..errors import ImavatarError
+    from ..morphable.flame import load_flame_shape_space
     from ..morphable.subject import resolve_subject
     from ..preprocess.pipeline import DEFAULT_FOCAL, PreprocessConfig, preprocess
 
     cfg = PreprocessConfig(fps=args.fps, resolution=args.res, focal=args.focal or DEFAULT_FOCAL,
                            intrinsics=_intrinsics(args.intrinsics) if args.intrinsics else None,
-                           test_from=args.test_from, max_frames=args.max_frames)
+                           test_from=args.test_from, max_frames=args.max_frames, preview=args.preview)
     if args.iters is not None:
         cfg.tracking.iters = args.iters
-    spec = resolve_subject(args.subject, args.flame)
-    subject = args.subject or (f"flame:{args.flame}" if args.flame else "builtin:0")
+    shape_dirs = None
+    if args.flame:
+        spec, shape_dirs = load_flame_shape_space(args.flame, 100 if args.shape_dims is None else args.shape_dims)
+    else:
+        if args.shape_dims is not None:
+            raise ImavatarError("--shape-dims: only a FLAME model (--flame) has a shape space to fit; "
+                                "the built-in heads have none")
+        spec = resolve_subject(args.subject, None)
+    # an absolute path, so `imavatar train` finds the model from anywhere
+    subject = args.subject or (f"flame:{os.path.abspath(args.flame)}" if args.flame else "builtin:0")
     s = preprocess(args.input, args.out, spec, cfg, mediapipe_python=args.mediapipe_python,
-                   overwrite=args.overwrite, progress=not args.quiet, subject=subject)
-    print(f"{s['kept']} of {s['frames']} frames have a face; mean landmark error {s['fit_error_px']:.2f} px "
-          f"(max {s['fit_error_px_max']:.2f}); {s['seconds']:.1f} s")
+                   overwrite=args.overwrite, progress=not args.quiet, subject=subject, shape_dirs=shape_dirs)
+    print(f"{s['kept']} of {s['frames']} frames have a face ({s['second_pass']} landmarked on the crop, "
+          f"{s['searched']} found by the small-face search); {s['seconds']:.1f} s")
+    print(f"  fit: landmark reprojection error mean {s['fit_error_px']:.2f} px, 95th percentile "
+          f"{s['fit_error_px_p95']:.2f} px, max {s['fit_error_px_max']:.2f} px (per-frame RMS, {args.res} px crops)")
+    print(f"  shape: {s['shape_note']}")
     if s["dropped"]:
         shown = ", ".join(str(i) for i in s["dropped"][:20]) + (" ..." if len(s["dropped"]) > 20 else "")
-        print(f"  no face in {len(s['dropped'])} frame(s), left out: {shown}")
+        print(f"  dropped {len(s['dropped'])} frame(s) without a face: {shown}")
+    else:
+        print("  dropped frames: none")
     for name, sp in s["splits"].items():
         print(f"  {name:5s} {sp['frames']:5d} frames ({sp['seconds'][0]:.2f}..{sp['seconds'][1]:.2f} s) -> {sp['path']}")
-    print(f"  preview: {s['preview']}")
+    for path in s["previews"]:
+        print(f"  preview: {path}")
+    if args.flame:
+        print(f"  train with: imavatar train --data {args.out} --out RUN --flame {args.flame}  (applies the fitted shape_params)")
     return 0

@@ -21,11 +21,11 @@ def open_split(root: str | Path, name: str = "train", subsample=1) -> Split:
 
 
 def subject_of(split: Split) -> str | None:
-    """The head a dataset was rendered from or tracked with ('builtin:K'), when it records one."""
+    """The head a dataset was rendered from or tracked with ('builtin:K' or 'flame:PATH'), when it records one."""
     extra = split.sequences[0].extra
     for key in ("synthetic", "preprocess"):
         meta = extra.get(key)
         subject = meta.get("subject") if isinstance(meta, dict) else None
-        if isinstance(subject, str) and subject.startswith("builtin:"):
+        if isinstance(subject, str) and subject.startswith(("builtin:", "flame:")):
             return subject
     return None

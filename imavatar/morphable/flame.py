@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import io
 import pickle
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -185,9 +186,8 @@ def load_landmark_embedding(path: str | Path) -> dict:
         raise ImavatarError(f"{path}: not a landmark embedding ({type(err).__name__}: {err})") from None
 
 
-def load_flame(path: str | Path, shape_params: np.ndarray | None = None,
-               landmark_path: str | Path | None = None) -> HeadSpec:
-    """Load generic_model.pkl (FLAME 2020/2023) or a converted .npz into a HeadSpec."""
+def _read_model(path: str | Path, landmark_path: str | Path | None) -> tuple[dict, dict | None, Path]:
+    """The raw FLAME arrays of a .pkl or .npz and its landmark embedding (None when there is none)."""
     path = Path(path)
     if not path.is_file():
         raise ImavatarError(f"{path}: FLAME model file not found")
@@ -209,4 +209,42 @@ def load_flame(path: str | Path, shape_params: np.ndarray | None = None,
             if cand is not None and Path(cand).is_file():
                 landmarks = load_landmark_embedding(cand)
                 break
+    return raw, landmarks, path
+
+
+def load_flame(path: str | Path, shape_params: np.ndarray | None = None,
+               landmark_path: str | Path | None = None) -> HeadSpec:
+    """Load generic_model.pkl (FLAME 2020/2023) or a converted .npz into a HeadSpec."""
+    raw, landmarks, path = _read_model(path, landmark_path)
     return flame_to_spec(raw, str(path), shape_params=shape_params, landmarks=landmarks)
+
+
+def load_flame_shape_space(path: str | Path, n_shape: int = 100,
+                           landmark_path: str | Path | None = None) -> tuple[HeadSpec, np.ndarray]:
+    """The FLAME head with zero shape and its first `n_shape` (<= 300) identity components.
+
+    -> (spec, shape_dirs [V, n_shape, 3], metres per unit coefficient). The head of
+    coefficients beta is `with_shape(spec, shape_dirs, beta)`, the same head as
+    `load_flame(path, shape_params=beta)`; HeadSpec itself carries no shape space, so
+    checkpoints stay the size they were.
+    """
+    if not 0 <= int(n_shape) <= N_SHAPE_FLAME:
+        raise ImavatarError(f"{path}: number of shape components must be in [0, {N_SHAPE_FLAME}], got {n_shape}")
+    raw, landmarks, path = _read_model(path, landmark_path)
+    spec = flame_to_spec(raw, str(path), landmarks=landmarks)  # validates shapedirs
+    sd = _to_array(raw["shapedirs"], "shapedirs", str(path))[:, :, :int(n_shape)]  # [V, 3, S]
+    return spec, np.ascontiguousarray(sd.transpose(0, 2, 1), dtype=np.float32)
+
+
+def with_shape(spec: HeadSpec, shape_dirs: np.ndarray, shape_params: np.ndarray) -> HeadSpec:
+    """spec with `shape_params` [S] along `shape_dirs` [V, S, 3] baked into its template.
+
+    Joints follow, as MorphableHead regresses them from the template.
+    """
+    beta = np.asarray(shape_params, dtype=np.float64).reshape(-1)
+    if shape_dirs.ndim != 3 or shape_dirs.shape[0] != spec.num_vertices or shape_dirs.shape[2] != 3 \
+            or len(beta) != shape_dirs.shape[1]:
+        raise ImavatarError(f"head '{spec.name}': shape_dirs must be [{spec.num_vertices}, S, 3] with S = "
+                            f"{len(beta)} shape parameters, got {list(shape_dirs.shape)}")
+    template = spec.v_template.astype(np.float64) + np.einsum("vsd,s->vd", shape_dirs.astype(np.float64), beta)
+    return replace(spec, v_template=template.astype(np.float32))

@@ -32,8 +32,11 @@ def gaussian_weights(sigma: float) -> np.ndarray:
 def smooth_boxes(boxes: np.ndarray, valid: np.ndarray, sigma: float) -> np.ndarray:
     """boxes [N, 3] (rows of invalid frames are ignored), valid [N] bool -> smoothed [N, 3].
 
-    A normalised Gaussian average over the valid frames near each frame, so the edges of
-    the video and the gaps are not pulled towards zero; sigma <= 0 only fills the gaps.
+    Gaps are filled by linear interpolation (the ends hold the nearest valid box), then
+    each frame takes a Gaussian-weighted local linear fit over the frames of the video
+    near it. Inside the video that is the plain Gaussian average; near its first and last
+    frames, where the kernel is cut off, the linear term keeps a steadily moving face
+    centred instead of lagging behind it. sigma <= 0 only fills the gaps.
     """
     boxes = np.asarray(boxes, dtype=np.float64)
     valid = np.asarray(valid, dtype=bool)
@@ -45,15 +48,24 @@ def smooth_boxes(boxes: np.ndarray, valid: np.ndarray, sigma: float) -> np.ndarr
     n = len(boxes)
     t = np.arange(n)
     filled = np.stack([np.interp(t, t[valid], boxes[valid, c]) for c in range(3)], 1)
-    if sigma <= 0:
+    if sigma <= 0 or n == 1:
         return filled
     w = gaussian_weights(sigma)
     r = len(w) // 2
-    ones = np.pad(np.ones(n), r)  # normalise by the kernel mass inside the video
-    padded = np.pad(filled, ((r, r), (0, 0)))
-    num = np.stack([np.convolve(padded[:, c], w, mode="valid") for c in range(3)], 1)
-    den = np.convolve(ones, w, mode="valid")[:, None]
-    return num / den
+    # weighted sums over the offsets d = j - i that stay inside the video
+    s0, s1, s2 = np.zeros(n), np.zeros(n), np.zeros(n)
+    t0, t1 = np.zeros((n, 3)), np.zeros((n, 3))
+    for d in range(-r, r + 1):
+        i = t[(t + d >= 0) & (t + d < n)]
+        wd = w[d + r]
+        s0[i] += wd
+        s1[i] += wd * d
+        s2[i] += wd * d * d
+        t0[i] += wd * filled[i + d]
+        t1[i] += wd * d * filled[i + d]
+    # value at d = 0 of the weighted least-squares line a + b d
+    det = s0 * s2 - s1 ** 2
+    return (s2[:, None] * t0 - s1[:, None] * t1) / det[:, None]
 
 
 def box_transform(box: np.ndarray, res: int) -> tuple[float, np.ndarray]:
@@ -66,6 +78,12 @@ def points_to_crop(points: np.ndarray, box: np.ndarray, res: int) -> np.ndarray:
     """Source pixels [..., 2] -> pixels of the res x res crop of `box`."""
     s, o = box_transform(box, res)
     return (np.asarray(points, dtype=np.float64) - o) * s
+
+
+def points_from_crop(points: np.ndarray, box: np.ndarray, res: int) -> np.ndarray:
+    """Pixels [..., 2] of the res x res crop of `box` -> source pixels (inverse of points_to_crop)."""
+    s, o = box_transform(box, res)
+    return np.asarray(points, dtype=np.float64) / s + o
 
 
 def crop_image(image: np.ndarray, box: np.ndarray, res: int, resample=Image.BILINEAR,

@@ -30,7 +30,7 @@ SETUP_HINT = ("run scripts/setup_preprocess.sh (it creates .venv-preprocess with
 class Detection:
     landmarks: np.ndarray  # [N, 478, 3] float32, x/y in pixels of the frames given
     found: np.ndarray  # [N] bool, a face was detected
-    mask: np.ndarray  # [N, H, W] uint8 person probability x 255
+    mask: np.ndarray | None  # [N, H, W] uint8 person probability x 255 (None: not asked for)
 
 
 def _has_mediapipe(python: str) -> bool:
@@ -69,11 +69,18 @@ def find_mediapipe_python(explicit: str | None = None) -> str:
     raise ImavatarError(f"preprocess needs mediapipe for face landmarks and masks, and none was found; {SETUP_HINT}")
 
 
-def run_detection(frames: list[np.ndarray], python: str, static: bool = False, progress: bool = True) -> Detection:
-    """frames: N x [H, W, 3] uint8 of one size -> Detection (in the worker's interpreter)."""
+def run_detection(frames: list[np.ndarray], python: str, static: bool = False, progress: bool = True,
+                  masks: bool = True, desc: str = "detecting faces") -> Detection:
+    """frames: N x [H, W, 3] uint8 of one size -> Detection (in the worker's interpreter).
+
+    static: every frame on its own (image folders, tiles), else face tracking through the
+    sequence; masks: also run the person segmentation.
+    """
     from tqdm import tqdm
 
     N = len(frames)
+    if N == 0:
+        raise ImavatarError("face detector: no frames given")
     H, W = frames[0].shape[:2]
     with tempfile.TemporaryDirectory(prefix="imavatar-detect-") as tmp:
         src, dst = Path(tmp) / "frames.npy", Path(tmp) / "detect.npz"
@@ -82,10 +89,11 @@ def run_detection(frames: list[np.ndarray], python: str, static: bool = False, p
             stack[i] = f
         stack.flush()
         del stack
-        cmd = [python, str(WORKER), str(src), str(dst)] + (["--static"] if static else [])
+        cmd = [python, str(WORKER), str(src), str(dst)] + (["--static"] if static else []) \
+            + ([] if masks else ["--no-mask"])
         env = dict(os.environ, GLOG_minloglevel="2", TF_CPP_MIN_LOG_LEVEL="2")
         with open(Path(tmp) / "stderr.txt", "w+") as err, \
-                tqdm(total=N, desc="detecting faces", disable=not progress, leave=False) as bar:
+                tqdm(total=N, desc=desc, disable=not progress, leave=False) as bar:
             proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=err, text=True, env=env)
             for line in proc.stdout:
                 if line.startswith("frame "):
@@ -100,4 +108,4 @@ def run_detection(frames: list[np.ndarray], python: str, static: bool = False, p
                                 f"{lines[-1] if lines else 'no message'}")
         with np.load(dst) as z:
             return Detection(landmarks=z["landmarks"].astype(np.float32), found=z["found"].astype(bool),
-                             mask=z["mask"])
+                             mask=z["mask"] if masks else None)

@@ -1,7 +1,9 @@
 """`imavatar preprocess`: a video (or image folder) of a person -> an IMAvatar dataset.
 
-    decode -> detect (mediapipe, separate interpreter) -> smoothed square crop -> masks
-    -> 68 (+2 iris) keypoints -> fit the morphable head -> <out>/train, <out>/test, preview.png
+    decode -> detect (passes.py: whole frames, tile search for small faces, then again on
+    the smoothed square crops; mediapipe in a separate interpreter) -> masks -> 68 (+2 iris)
+    keypoints -> fit the morphable head (one shape, per-frame expression/pose/translation)
+    -> <out>/train, <out>/test, preview.png and/or preview.mp4
 
 Frames where no face is found are reported and left out of the json.
 """
@@ -16,17 +18,18 @@ import torch
 from PIL import Image
 
 from ..data import images as io
-from ..data.camera import intrinsics_matrix, project
+from ..data.camera import intrinsics_matrix
 from ..data.format import JSON_NAME, Frame, Sequence, bbox_from_keypoints, write_sequence
 from ..data.output import replace_own_folder
 from ..errors import ImavatarError
+from ..morphable.flame import with_shape
 from ..morphable.head import MorphableHead
 from ..morphable.spec import HeadSpec
-from .crop import crop_image, face_box, points_to_crop, smooth_boxes
-from .detect import Detection, find_mediapipe_python, run_detection
-from .landmarks import mediapipe_to_ibug
+from .crop import crop_image
+from .detect import find_mediapipe_python
 from .masks import clean_mask
-from .preview import draw_cell, grid
+from .overlay import PREVIEW_KINDS, write_previews
+from .passes import DetectConfig, FaceTrack, detect_faces
 from .tracking import LandmarkModel, Track, TrackingConfig, fit_landmarks
 from .video import Footage, read_footage
 
@@ -43,9 +46,10 @@ class PreprocessConfig:
     test_from: float | None = None  # seconds; None: the last 10% of the kept frames
     max_frames: int | None = None
     max_side: int = 1280  # decoded frames are shrunk to this longer side
-    crop_scale: float = 2.0  # crop size / landmark extent
-    smooth: float = 3.0  # Gaussian sigma (frames) of the crop box
+    preview: str = "png"  # 'png' (grid of a few frames), 'mp4' (every frame) or 'both'
     preview_cells: int = 12
+    n_shape_min: int = 100  # shape_params are written with at least this many values (the format's 100)
+    detect: DetectConfig = field(default_factory=DetectConfig)
     tracking: TrackingConfig = field(default_factory=TrackingConfig)
 
     def normalised_intrinsics(self) -> np.ndarray:
@@ -87,25 +91,31 @@ class Crops:
     masks: np.ndarray  # [M, S, S] bool
     keypoints: np.ndarray  # [M, 70, 2] pixels of the crop
     boxes: np.ndarray  # [M, 3] (cx, cy, size) in source pixels
+    second_pass: np.ndarray  # [M] bool: keypoints from the detection on the crop (else on the whole frame)
 
 
-def crop_frames(footage: Footage, det: Detection, keep: np.ndarray, cfg: PreprocessConfig) -> Crops:
-    """Crops of the kept frames, the box following the face smoothly over all frames."""
-    pts = mediapipe_to_ibug(det.landmarks[..., :2])  # [N, 70, 2] source pixels
-    boxes = np.zeros((len(pts), 3))
-    for i in np.flatnonzero(keep):
-        boxes[i] = face_box(pts[i, :68], cfg.crop_scale)
-    boxes = smooth_boxes(boxes, keep, cfg.smooth)[keep]
-    S = cfg.resolution
+def crop_frames(footage: Footage, faces: FaceTrack, keep: np.ndarray, S: int) -> Crops:
+    """S x S crops, masks and keypoints of the kept frames."""
     idx = np.flatnonzero(keep)
+    boxes = faces.boxes[idx]
     images = np.stack([crop_image(footage.frames[i], b, S, fill=(0, 0, 0)) for i, b in zip(idx, boxes)])
-    masks = np.stack([clean_mask(crop_image(det.mask[i], b, S)) for i, b in zip(idx, boxes)])
-    kps = np.stack([points_to_crop(pts[i], b, S) for i, b in zip(idx, boxes)])
-    return Crops(images, masks, kps.astype(np.float32), boxes)
+    R = faces.resolution
+    # the segmentation ran on the R x R crop of the same box: resizing it is cropping at S
+    resize = (lambda m: m) if R == S else (lambda m: np.array(Image.fromarray(m).resize((S, S), Image.BILINEAR)))  # noqa: E731
+    masks = np.stack([clean_mask(resize(faces.mask[i])) for i in idx])
+    kps = faces.keypoints(S)[idx]
+    return Crops(images, masks, kps.astype(np.float32), boxes, faces.crop_found[idx].copy())
+
+
+def shape_params_of(track: Track, minimum: int) -> np.ndarray:
+    """The fitted shape, zero-padded to at least `minimum` values (the format's 100)."""
+    out = np.zeros(max(minimum, len(track.shape)), np.float32)
+    out[:len(track.shape)] = track.shape
+    return out
 
 
 def write_split(root: Path, positions: np.ndarray, crops: Crops, track: Track, intrinsics: np.ndarray,
-                source_index: np.ndarray, times: np.ndarray, meta: dict) -> Sequence:
+                source_index: np.ndarray, times: np.ndarray, meta: dict, shape_params: np.ndarray) -> Sequence:
     S = crops.images.shape[1]
     world = track.world_mats()
     frames = []
@@ -116,70 +126,81 @@ def write_split(root: Path, positions: np.ndarray, crops: Crops, track: Track, i
         frames.append(Frame(file_path=f"./image/{k}", world_mat=world[p], expression=track.expression[p],
                             pose=track.pose[p], bbox=bbox_from_keypoints(kp[:68]), flame_keypoints=kp,
                             extra={"source_frame": int(source_index[p]), "time": float(times[p]),
-                                   "fit_error_px": float(track.error_px[p])}))
-    seq = Sequence(root=root, frames=frames, intrinsics=intrinsics, shape_params=np.zeros(100, np.float32),
+                                   "fit_error_px": float(track.error_px[p]),
+                                   "landmark_pass": 2 if crops.second_pass[p] else 1}))
+    seq = Sequence(root=root, frames=frames, intrinsics=intrinsics, shape_params=shape_params,
                    extra={MARKER: meta}, resolution=(S, S))
     write_sequence(seq)
     return seq
 
 
-def render_preview(path: Path, head: MorphableHead, crops: Crops, track: Track, K: np.ndarray,
-                   count: int) -> None:
-    M = len(crops.images)
-    pick = np.unique(np.linspace(0, M - 1, min(count, M)).round().astype(int))
-    with torch.no_grad():
-        verts = head(torch.from_numpy(track.expression[pick]), torch.from_numpy(track.pose[pick])).vertices
-        wm = torch.from_numpy(track.world_mats()[pick])
-        uv = project(verts, wm, torch.from_numpy(K).float().expand(len(pick), 3, 3)).numpy()
-    faces = head.faces.numpy()
-    z = max(1, 256 // crops.images.shape[1])  # small crops are enlarged so the overlay stays legible
-    big = lambda img: np.array(Image.fromarray(img).resize((img.shape[1] * z,) * 2, Image.BILINEAR))  # noqa: E731
-    cells = [draw_cell(big(crops.images[p]), uv[j] * z, faces, crops.keypoints[p] * z, track.landmarks[p] * z)
-             for j, p in enumerate(pick)]
-    path.parent.mkdir(parents=True, exist_ok=True)
-    grid(cells).save(path)
+def shape_note(spec: HeadSpec, shape_dirs: np.ndarray | None, track: Track) -> str:
+    """One line on what was fitted of the identity."""
+    if shape_dirs is None:
+        return (f"head '{spec.name}' has no shape space: identity not fitted (proportions go into the "
+                "expressions; the head size is absorbed by the camera distance); --flame fits a FLAME shape")
+    if len(track.shape) == 0:
+        return f"FLAME shape not fitted (mean shape of '{spec.name}')"
+    return (f"fitted {len(track.shape)} FLAME shape components of '{spec.name}' "
+            f"(|beta| max {float(np.abs(track.shape).max()):.2f}); the overall head size is set by the prior")
 
 
 def preprocess(source: str | Path, out: str | Path, spec: HeadSpec, cfg: PreprocessConfig | None = None,
                mediapipe_python: str | None = None, overwrite: bool = False, progress: bool = True,
-               subject: str | None = None) -> dict:
-    """Run the whole pipeline; -> a summary (counts, dropped frame indices, fit error, paths, seconds)."""
+               subject: str | None = None, shape_dirs: np.ndarray | None = None) -> dict:
+    """Run the whole pipeline; -> a summary (counts, dropped frame indices, fit error, paths, seconds).
+
+    shape_dirs: [V, S, 3] identity components of `spec` (a FLAME model's, from
+    load_flame_shape_space) to fit one shape for the video; None: the identity stays fixed.
+    """
     cfg = cfg or PreprocessConfig()
     if cfg.resolution < 32:
         raise ImavatarError(f"--res must be >= 32 pixels, got {cfg.resolution}")
+    if cfg.preview not in PREVIEW_KINDS:
+        raise ImavatarError(f"--preview: expected one of {', '.join(PREVIEW_KINDS)}, got '{cfg.preview}'")
     t0 = time.perf_counter()
     out = Path(out)
+    if out.exists() and not overwrite:
+        prepare_out(out, overwrite)  # refuse before the slow part (it only creates or refuses here)
     intrinsics = cfg.normalised_intrinsics()
     footage = read_footage(source, cfg.fps, cfg.max_frames, cfg.max_side)
     python = find_mediapipe_python(mediapipe_python)
-    det = run_detection(footage.frames, python, static=Path(source).is_dir(), progress=progress)
-    keep = det.found.copy()
+    faces = detect_faces(footage.frames, python, cfg.detect, static=Path(source).is_dir(), progress=progress,
+                         source=str(source))
+    keep = faces.found
     dropped = np.flatnonzero(~keep)
-    if not keep.any():
-        raise ImavatarError(f"{source}: no face detected in any of the {len(keep)} frames")
     idx = np.flatnonzero(keep)
     times = footage.times[idx]
     test = split_by_time(times, cfg.test_from)
     prepare_out(out, overwrite)
 
-    crops = crop_frames(footage, det, keep, cfg)
     S = cfg.resolution
+    crops = crop_frames(footage, faces, keep, S)
     K = intrinsics_matrix(torch.from_numpy(intrinsics), S).numpy()
     head = MorphableHead(spec).float()
-    track = fit_landmarks(LandmarkModel(head), crops.keypoints, K, S, cfg.tracking, progress=progress)
+    model = LandmarkModel(head, shape_dirs)
+    track = fit_landmarks(model, crops.keypoints, K, S, cfg.tracking, progress=progress)
+    shaped = with_shape(spec, shape_dirs[:, :len(track.shape)], track.shape) if shape_dirs is not None else spec
+    note = shape_note(spec, shape_dirs, track)
 
     meta = {"source": str(source), "subject": subject or spec.name, "fps": footage.fps, "resolution": S,
             "frames_decoded": int(len(keep)), "frames_without_face": dropped.tolist(),
-            "global_rotation": "fixed to zero; the neck carries the head rotation"}
+            "global_rotation": "fixed to zero; the neck carries the head rotation",
+            "shape": {"fitted": int(len(track.shape)), "note": note}}
+    err = track.error_px
     summary = {"out": str(out), "frames": int(len(keep)), "kept": int(keep.sum()),
-               "dropped": dropped.tolist(), "splits": {}, "fit_error_px": float(track.error_px.mean()),
-               "fit_error_px_max": float(track.error_px.max())}
+               "dropped": dropped.tolist(), "splits": {}, "fit_error_px": float(err.mean()),
+               "fit_error_px_p95": float(np.percentile(err, 95)), "fit_error_px_max": float(err.max()),
+               "second_pass": int(crops.second_pass.sum()), "searched": int(faces.searched[idx].sum()),
+               "shape_params": track.shape.tolist(), "shape_note": note}
+    shape_params = shape_params_of(track, cfg.n_shape_min)
     for name, sel in (("train", ~test), ("test", test)):
         pos = np.flatnonzero(sel)
-        write_split(out / name, pos, crops, track, intrinsics, idx, times, dict(meta, split=name))
+        write_split(out / name, pos, crops, track, intrinsics, idx, times, dict(meta, split=name), shape_params)
         summary["splits"][name] = {"path": str(out / name), "frames": int(len(pos)),
                                    "seconds": [float(times[pos[0]]), float(times[pos[-1]])]}
-    render_preview(out / "preview.png", head, crops, track, K, cfg.preview_cells)
-    summary["preview"] = str(out / "preview.png")
+    previews = write_previews(out, cfg.preview, MorphableHead(shaped).float(), crops.images, crops.keypoints, track,
+                              K, footage.fps, cfg.preview_cells, progress)
+    summary["previews"] = [str(p) for p in previews]
     summary["seconds"] = time.perf_counter() - t0
     return summary

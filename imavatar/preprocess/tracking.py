@@ -1,15 +1,20 @@
-"""Fitting the morphable head to 2D landmarks: per-frame expression, neck/jaw/eye pose and camera translation.
+"""Fitting the morphable head to 2D landmarks: one shared shape, per-frame expression,
+neck/jaw/eye pose and camera translation.
 
 As in the authors' tracker the global rotation stays zero (the neck carries the head's
 rotation) and the camera rotation is the identity, so world_mat = [I | t] per frame.
 The loss is a robust (Cauchy) 2D reprojection error of the 68 landmarks and the two
-iris centres, plus priors on expression and pose and first-difference smoothness over
-consecutive frames; all frames are optimised together with Adam.
+iris centres, plus priors on shape, expression and pose and first-difference smoothness
+over consecutive frames; all frames are optimised together with Adam.
 
-Head size: the heads here have their identity baked in (HeadSpec holds no shape
-space), and a uniform scale of the head is exactly absorbed by the camera distance
-under perspective projection, so nothing about identity is fitted: differences in
-proportions end up in the expression coefficients.
+Shape: a FLAME model brings its identity space (`load_flame_shape_space`), and one
+coefficient vector beta is fitted for the whole video; joints are regressed from the
+shaped template, exactly as MorphableHead does once beta is baked in. The built-in
+heads have no shape space (each subject is meshed on its own), so with them nothing
+about identity is fitted and differences in proportions end up in the expression
+coefficients. In both cases a uniform scale of the head is exactly absorbed by the
+camera distance under perspective projection (s X + t projects like X + t / s), so
+the overall head size is not observable from landmarks and stays with the prior.
 """
 from __future__ import annotations
 
@@ -37,7 +42,8 @@ class LandmarkModel(nn.Module):
     forward eyeball vertex of the subject's right eye, then the left).
     """
 
-    def __init__(self, head: MorphableHead):
+    def __init__(self, head: MorphableHead, shape_dirs: np.ndarray | Tensor | None = None):
+        """shape_dirs: [V, S, 3] identity components in the head spec's units (metres), or None."""
         super().__init__()
         tri = head.faces[head.lmk_faces]  # [68, 3] vertex ids
         iris = self._iris_vertices(head)
@@ -54,6 +60,22 @@ class LandmarkModel(nn.Module):
         # joints are linear in the expression: J(psi) = J_0 + sum_k psi_k J_k
         self.register_buffer("j_template", head.j_regressor @ head.v_template)  # [5, 3]
         self.register_buffer("j_dirs", torch.einsum("jv,vkd->jkd", head.j_regressor, head.expr_dirs))  # [5, 50, 3]
+        sd = self._check_shape_dirs(head, shape_dirs) * head.scale  # [V, S, 3] scaled units
+        self.register_buffer("shape_dirs", sd[uniq])  # [U, S, 3]
+        self.register_buffer("j_shape_dirs", torch.einsum("jv,vsd->jsd", head.j_regressor, sd))  # [5, S, 3]
+
+    @staticmethod
+    def _check_shape_dirs(head: MorphableHead, shape_dirs) -> Tensor:
+        V = head.v_template.shape[0]
+        if shape_dirs is None:
+            return head.v_template.new_zeros(V, 0, 3)
+        sd = torch.as_tensor(np.asarray(shape_dirs), dtype=head.v_template.dtype, device=head.v_template.device)
+        if sd.dim() != 3 or sd.shape[0] != V or sd.shape[2] != 3:
+            raise ImavatarError(f"tracking: shape_dirs must be [{V}, S, 3] for head '{head.spec.name}', "
+                                f"got {list(sd.shape)}")
+        if not torch.isfinite(sd).all():
+            raise ImavatarError(f"tracking: shape_dirs of head '{head.spec.name}' contain NaN or inf")
+        return sd
 
     @staticmethod
     def _iris_vertices(head: MorphableHead) -> Tensor:
@@ -73,11 +95,20 @@ class LandmarkModel(nn.Module):
     def count(self) -> int:
         return 68 + len(self.iris)
 
-    def forward(self, expression: Tensor, pose: Tensor) -> Tensor:
-        """expression [B, 50], pose [B, 15] -> landmarks [B, 68 (+2), 3] in world (head) space."""
+    @property
+    def n_shape(self) -> int:
+        return int(self.shape_dirs.shape[1])
+
+    def forward(self, expression: Tensor, pose: Tensor, shape: Tensor | None = None) -> Tensor:
+        """expression [B, 50], pose [B, 15], shape [S] or [B, S] (None: zero)
+        -> landmarks [B, 68 (+2), 3] in world (head) space."""
         B = expression.shape[0]
         v_shaped = self.v_template + L.blend_shapes(expression, self.expr_dirs)  # [B, U, 3]
         joints = self.j_template + torch.einsum("bk,jkd->bjd", expression, self.j_dirs)  # [B, 5, 3]
+        if shape is not None and self.n_shape:
+            beta = shape.expand(B, -1) if shape.dim() == 1 else shape  # [B, S]
+            v_shaped = v_shaped + L.blend_shapes(beta, self.shape_dirs)
+            joints = joints + torch.einsum("bs,jsd->bjd", beta, self.j_shape_dirs)
         rot = L.batch_rodrigues(pose.reshape(B, -1, 3))
         v_posed = v_shaped + L.blend_shapes(L.pose_features(rot), self.pose_dirs)
         _, A = L.batch_rigid_transform(rot, joints, self.parents)
@@ -95,6 +126,11 @@ class TrackingConfig:
     jaw_weight: float = 0.5  # loss weight of the jaw-line landmarks (contours differ between conventions)
     iris_weight: float = 1.0
     expr_prior: float = 2e-3  # on mean psi^2
+    # on sum beta^2 of the one shared shape (FLAME's beta ~ N(0, 1)); the data term is a mean
+    # over frames, so this weighs the same against it for any video length
+    shape_prior: float = 1e-3
+    fit_shape: bool = True  # fit beta when the model has a shape space
+    shape_lr: float = 0.05  # Adam lr of beta (at the common lr it is still far from converged after 500 steps)
     jaw_prior: float = 1e-2  # on the jaw's sideways/twist components (it mostly opens about x)
     neck_prior: float = 1e-3
     eye_prior: float = 1e-1
@@ -110,6 +146,7 @@ class Track:
     translation: np.ndarray  # [N, 3] world_mat = [I | t]
     landmarks: np.ndarray  # [N, K, 2] fitted landmarks, pixels
     error_px: np.ndarray  # [N] RMS reprojection error per frame, pixels
+    shape: np.ndarray  # [S] shape coefficients shared by all frames (S = 0: no shape space)
 
     def world_mats(self) -> np.ndarray:
         """[N, 3, 4]."""
@@ -152,11 +189,12 @@ def _diff2(x: Tensor) -> Tensor:
 
 def fit_landmarks(model: LandmarkModel, observed: np.ndarray, K: np.ndarray, size: int,
                   cfg: TrackingConfig | None = None, progress: bool = True) -> Track:
-    """Fit per-frame parameters to observed landmarks.
+    """Fit per-frame parameters (and one shared shape) to observed landmarks.
 
     observed: [N, 68 or 70, 2] pixels of a size x size image, frames in time order;
     K: [3, 3] intrinsics in pixels (K00 < 0). Iris points are used when both the
-    observation and the model have them.
+    observation and the model have them; the shape when the model has a shape space
+    and cfg.fit_shape.
     """
     cfg = cfg or TrackingConfig()
     obs = torch.as_tensor(np.asarray(observed), dtype=torch.float32)
@@ -173,26 +211,27 @@ def fit_landmarks(model: LandmarkModel, observed: np.ndarray, K: np.ndarray, siz
 
     with torch.no_grad():
         rest = model(*[torch.zeros(1, n) for n in (N_EXPR, 15)])[0]
-    trans = nn.Parameter(initial_translation(rest[:68], obs[:, :68], Kt))
-    neck = nn.Parameter(torch.zeros(N, 3))
-    jaw = nn.Parameter(torch.zeros(N, 3))
-    eyes = nn.Parameter(torch.zeros(N, 6))
-    expr = nn.Parameter(torch.zeros(N, N_EXPR))
+    p = dict(trans=nn.Parameter(initial_translation(rest[:68], obs[:, :68], Kt)),
+             neck=nn.Parameter(torch.zeros(N, 3)), jaw=nn.Parameter(torch.zeros(N, 3)),
+             eyes=nn.Parameter(torch.zeros(N, 6)), expr=nn.Parameter(torch.zeros(N, N_EXPR)),
+             shape=nn.Parameter(torch.zeros(model.n_shape if cfg.fit_shape else 0)))
     eye3 = torch.eye(3)
 
     def predict():
-        pose = assemble_pose(neck, jaw, eyes)
-        pts = model(expr, pose)[:, :n_pts]
-        wm = torch.cat([eye3.expand(N, 3, 3), trans[:, :, None]], 2)
+        pose = assemble_pose(p["neck"], p["jaw"], p["eyes"])
+        pts = model(p["expr"], pose, p["shape"] if len(p["shape"]) else None)[:, :n_pts]
+        wm = torch.cat([eye3.expand(N, 3, 3), p["trans"][:, :, None]], 2)
         return project(pts, wm, Kt.expand(N, 3, 3)), pose, obs
 
     def loss_fn(rigid: bool):
         uv, pose, _ = predict()
         r2 = ((uv - obs) / size).pow(2).sum(-1)  # [N, P]
+        neck, jaw, eyes, expr = p["neck"], p["jaw"], p["eyes"], p["expr"]
         data = (robust(r2, cfg.sigma) * w).sum(1).mean()
-        loss = data + cfg.smooth_trans * _diff2(trans) + cfg.smooth_pose * _diff2(neck) + cfg.neck_prior * neck.pow(2).sum(1).mean()
+        loss = data + cfg.smooth_trans * _diff2(p["trans"]) + cfg.smooth_pose * _diff2(neck) \
+            + cfg.neck_prior * neck.pow(2).sum(1).mean()
         if not rigid:
-            loss = loss + cfg.expr_prior * expr.pow(2).sum(1).mean() \
+            loss = loss + cfg.expr_prior * expr.pow(2).sum(1).mean() + cfg.shape_prior * p["shape"].pow(2).sum() \
                 + cfg.jaw_prior * jaw[:, 1:].pow(2).sum(1).mean() + cfg.eye_prior * eyes.pow(2).sum(1).mean() \
                 + cfg.smooth_expr * _diff2(expr) + cfg.smooth_pose * (_diff2(jaw) + _diff2(eyes))
         return loss
@@ -200,21 +239,26 @@ def fit_landmarks(model: LandmarkModel, observed: np.ndarray, K: np.ndarray, siz
     threads = torch.get_num_threads()
     torch.set_num_threads(1)  # tiny tensors: extra threads only add synchronisation (10x slower when cores are busy)
     try:
-        track = _optimise(cfg, predict, loss_fn, [trans, neck, jaw, eyes, expr], progress)
+        _optimise(cfg, loss_fn, p, progress)
     finally:
         torch.set_num_threads(threads)
-    return track
+    with torch.no_grad():
+        uv, pose, obs = predict()
+        err = ((uv - obs).pow(2).sum(-1).mean(1)).sqrt()
+    as_np = lambda t: t.detach().numpy().copy()  # noqa: E731
+    return Track(expression=as_np(p["expr"]), pose=as_np(pose), translation=as_np(p["trans"]),
+                 landmarks=uv.numpy(), error_px=err.numpy(), shape=as_np(p["shape"]))
 
 
-def _optimise(cfg: TrackingConfig, predict, loss_fn, params: list, progress: bool) -> Track:
+def _optimise(cfg: TrackingConfig, loss_fn, p: dict, progress: bool) -> None:
+    """Adam on the rigid parameters first (translation, neck), then on everything."""
     from tqdm import tqdm
 
-    trans, neck, jaw, eyes, expr = params
     bar = tqdm(total=cfg.iters_rigid + cfg.iters, desc="tracking", disable=not progress, leave=False)
-    for rigid, steps, params in ((True, cfg.iters_rigid, [trans, neck]),
-                                 (False, cfg.iters, [trans, neck, jaw, eyes, expr])):
-        opt = torch.optim.Adam(params, lr=cfg.lr)
+    for rigid, steps in ((True, cfg.iters_rigid), (False, cfg.iters)):
+        names = ("trans", "neck") if rigid else tuple(k for k in p if p[k].numel())
         # translation is in head units (~1) while rotations are radians: one lr suits both
+        opt = torch.optim.Adam([{"params": [p[k]], "lr": cfg.shape_lr if k == "shape" else cfg.lr} for k in names])
         sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, max(steps, 1), eta_min=cfg.lr * 0.05)
         for _ in range(steps):
             opt.zero_grad()
@@ -226,8 +270,3 @@ def _optimise(cfg: TrackingConfig, predict, loss_fn, params: list, progress: boo
         if steps:
             bar.set_postfix(loss=f"{float(loss.detach()):.4f}")
     bar.close()
-    with torch.no_grad():
-        uv, pose, obs = predict()
-        err = ((uv - obs).pow(2).sum(-1).mean(1)).sqrt()
-    return Track(expression=expr.detach().numpy().copy(), pose=pose.detach().numpy().copy(),
-                 translation=trans.detach().numpy().copy(), landmarks=uv.numpy(), error_px=err.numpy())

@@ -44,9 +44,15 @@ NAN_HOOK = "IMAVATAR_TEST_NAN_STEPS"  # test hook: comma-separated steps whose l
 
 def training_subject(split, subject: str | None, flame: str | None) -> tuple[HeadSpec, str]:
     """The morphable head behind a dataset: explicit flags, else what the dataset records."""
+    recorded = subject_of(split)
+    if flame is None and subject is None and recorded is not None and recorded.startswith("flame:"):
+        flame = recorded[len("flame:"):]  # tracked with the user's FLAME: train on the same, shaped head
+        if not Path(flame).is_file():
+            raise ImavatarError(f"{split.sequences[0].root}: the dataset was tracked with the FLAME model {flame}, "
+                                f"which is not there; pass --flame PATH")
     if flame is not None:
         return load_flame(flame, shape_params=split.sequences[0].shape_params), f"flame:{flame}"
-    subject = subject or subject_of(split) or DEFAULT_SUBJECT
+    subject = subject or recorded or DEFAULT_SUBJECT
     return resolve_subject(subject), subject
 
 

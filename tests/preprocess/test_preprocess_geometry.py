@@ -1,12 +1,15 @@
-"""Pure functions of preprocessing: the 478 -> 68 (+2) mapping, crop boxes and their smoothing, masks, splits."""
+"""Pure functions of preprocessing: the 478 -> 68 (+2) mapping, crop boxes and their smoothing, masks, splits,
+crop/source mappings, tiles of the small-face search."""
 import numpy as np
 import pytest
 
 from imavatar.errors import ImavatarError
-from imavatar.preprocess.crop import (crop_image, face_box, gaussian_weights, points_to_crop, smooth_boxes)
+from imavatar.preprocess.crop import (crop_image, face_box, gaussian_weights, points_from_crop, points_to_crop,
+                                     smooth_boxes)
 from imavatar.preprocess.landmarks import (IBUG_FROM_MEDIAPIPE, IRIS_CENTRES, landmark_weights, mediapipe_to_ibug)
 from imavatar.preprocess.masks import clean_mask
 from imavatar.preprocess.pipeline import split_by_time
+from imavatar.preprocess.tiles import most_central_hit, search_frames, tile_levels
 
 
 def test_mapping_table_is_68_distinct_mesh_vertices():
@@ -110,3 +113,71 @@ def test_split_by_time():
         split_by_time(t, 5.0)
     with pytest.raises(ImavatarError, match="at least 2"):
         split_by_time(t[:1], None)
+
+
+# ------------------------------------------------------------------ crop <-> source, tiles, search frames
+def test_points_from_crop_inverts_points_to_crop():
+    rng = np.random.default_rng(4)
+    pts = rng.uniform(0, 500, (7, 70, 2))
+    for box in (np.array([120.5, 300.0, 64.0]), np.array([250.0, 100.0, 900.0])):
+        for res in (128, 256):
+            back = points_from_crop(points_to_crop(pts, box, res), box, res)
+            np.testing.assert_allclose(back, pts, atol=1e-9)
+    # the crop's corners are the box's corners
+    np.testing.assert_allclose(points_from_crop(np.array([[0.0, 0.0], [256.0, 256.0]]), np.array([100.0, 50.0, 40.0]), 256),
+                               [[80.0, 30.0], [120.0, 70.0]])
+
+
+@pytest.mark.parametrize("H,W", [(720, 1280), (480, 640), (600, 600), (1000, 300)])
+def test_tiles_hold_every_face_up_to_half_a_tile(H, W):
+    """Every square of side <= half a tile's side, anywhere in the frame, lies wholly inside
+    some tile of that level: checked on a dense grid of positions."""
+    levels = tile_levels(H, W, min_side=96, levels=3)
+    assert levels, "at least one level"
+    for boxes in levels:
+        side = boxes[0, 2]
+        assert np.all(boxes[:, 2] == side)
+        lo, hi = boxes[:, :2] - side / 2, boxes[:, :2] + side / 2
+        assert lo.min() >= -1e-9 and hi[:, 0].max() <= W + 1e-9 and hi[:, 1].max() <= H + 1e-9
+        f = side / 2
+        for x in np.linspace(0, W - f, 23):
+            for y in np.linspace(0, H - f, 17):
+                inside = (lo[:, 0] <= x + 1e-9) & (lo[:, 1] <= y + 1e-9) & (hi[:, 0] >= x + f - 1e-9) & (hi[:, 1] >= y + f - 1e-9)
+                assert inside.any(), (side, x, y)
+    sides = [b[0, 2] for b in levels]
+    assert sides == sorted(sides, reverse=True) and min(sides) >= 96
+    # a square frame's whole-frame level is left out (the first pass saw it); tiny frames get none
+    assert tile_levels(600, 600)[0][0, 2] == 300
+    assert tile_levels(64, 64) == []
+
+
+def test_most_central_hit():
+    boxes = np.array([[50.0, 50.0, 100.0], [100.0, 50.0, 100.0], [150.0, 50.0, 100.0]])
+    face = np.array([[90.0, 45.0], [110.0, 55.0]])  # centred on tile 1, at the edges of tiles 0 and 2
+    pts = np.stack([face] * 3)
+    assert most_central_hit(pts, np.array([True, True, True]), boxes) == 1
+    assert most_central_hit(pts, np.array([True, False, True]), boxes) in (0, 2)
+    assert most_central_hit(pts, np.zeros(3, bool), boxes) is None
+
+
+def test_search_frames():
+    found = np.zeros(30, bool)
+    found[[0, 1, 2]] = True
+    # frames 3..7 are within 5 of a face; 8.. are far: every 5th of them
+    np.testing.assert_array_equal(search_frames(found, 5), [8, 13, 18, 23, 28])
+    np.testing.assert_array_equal(search_frames(np.zeros(12, bool), 5), [0, 5, 10])
+    assert len(search_frames(np.ones(12, bool), 5)) == 0
+    gap = np.ones(20, bool)
+    gap[4] = False  # a single frame without a face among faces: its box is interpolated, no search
+    assert len(search_frames(gap, 5)) == 0
+
+
+def test_smoothing_follows_a_steady_motion_to_the_ends():
+    """A face moving at constant speed: the box stays on it in the first and last frames too
+    (a plain normalised average would lag by about sigma frames there), also in short videos."""
+    for n in (3, 8, 40):
+        t = np.arange(n, dtype=float)
+        boxes = np.stack([100 + 8 * t, 50 - 3 * t, 90 + 0.5 * t], 1)
+        np.testing.assert_allclose(smooth_boxes(boxes, np.ones(n, bool), 3.0), boxes, atol=1e-9)
+    one = smooth_boxes(np.array([[1.0, 2.0, 3.0]]), np.ones(1, bool), 3.0)
+    np.testing.assert_allclose(one, [[1.0, 2.0, 3.0]])

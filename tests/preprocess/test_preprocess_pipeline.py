@@ -10,43 +10,9 @@ from PIL import Image
 from imavatar.errors import ImavatarError
 from imavatar.preprocess import detect
 from imavatar.preprocess.landmarks import mediapipe_to_ibug
-from imavatar.preprocess.pipeline import PreprocessConfig, preprocess
+from imavatar.preprocess.pipeline import preprocess
 from imavatar.preprocess.video import read_footage
-
-
-def _mediapipe_python():
-    try:
-        return detect.find_mediapipe_python()
-    except ImavatarError:
-        return None
-
-
-MEDIAPIPE = _mediapipe_python()
-needs_mediapipe = pytest.mark.skipif(MEDIAPIPE is None, reason="mediapipe not available: run scripts/setup_preprocess.sh "
-                                                              "(creates .venv-preprocess)")
-
-
-def write_video(path, frames, fps=25):
-    import imageio_ffmpeg
-
-    H, W = frames[0].shape[:2]
-    w = imageio_ffmpeg.write_frames(str(path), (W, H), fps=fps, macro_block_size=16, quality=9)
-    w.send(None)
-    for f in frames:
-        w.send(np.ascontiguousarray(f))
-    w.close()
-
-
-def astronaut_frames(n=8, size=192):
-    """Shifted and zoomed crops of a real photograph: a short 'video' of a face."""
-    import skimage.data
-
-    img = skimage.data.astronaut()
-    out = []
-    for i in range(n):
-        s, x0, y0 = 300 + 8 * i, 60 + 5 * i, 10 + 3 * i
-        out.append(np.array(Image.fromarray(img[y0:y0 + s, x0:x0 + s]).resize((size, size), Image.BILINEAR)))
-    return out
+from preprocess_helpers import MEDIAPIPE, astronaut_frames, needs_mediapipe, write_video
 
 
 # ------------------------------------------------------------------ bad inputs (no mediapipe needed)
@@ -69,6 +35,18 @@ def test_image_folder_problems(tmp_path):
     Image.new("RGB", (9, 8)).save(tmp_path / "2.png")
     with pytest.raises(ImavatarError, match="one size per folder"):
         read_footage(tmp_path)
+
+
+def test_bad_shape_options(tmp_path, capsys):
+    from imavatar.cli import main
+
+    video = tmp_path / "v.mp4"
+    write_video(video, [np.zeros((32, 32, 3), np.uint8)] * 2)
+    assert main(["preprocess", str(video), "--out", str(tmp_path / "o"), "--shape-dims", "5"]) == 2
+    assert "only a FLAME model" in capsys.readouterr().err
+    assert main(["preprocess", str(video), "--out", str(tmp_path / "o"), "--flame", str(tmp_path / "no.pkl")]) == 2
+    assert "FLAME model file not found" in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()
 
 
 def test_video_is_decoded_at_the_requested_rate(tmp_path):
@@ -145,7 +123,9 @@ def test_mapping_agrees_with_the_heads_own_landmarks(synthetic):
 
 
 @needs_mediapipe
-def test_whole_command_on_a_short_video(tmp_path, synthetic):
+def test_whole_command_on_a_short_video(tmp_path, synthetic, capsys):
+    import imageio.v2 as imageio
+
     from imavatar.cli import main
     from imavatar.data.dataset import FrameDataset
     from imavatar.data.format import read_sequence
@@ -156,8 +136,11 @@ def test_whole_command_on_a_short_video(tmp_path, synthetic):
     write_video(tmp_path / "me.mp4", frames)
     out = tmp_path / "data"
     rc = main(["preprocess", str(tmp_path / "me.mp4"), "--out", str(out), "--res", "128", "--iters", "150",
-               "--test-from", "0.3", "--quiet"])
+               "--test-from", "0.3", "--preview", "both", "--quiet"])
     assert rc == 0
+    printed = capsys.readouterr().out
+    assert "95th percentile" in printed and "dropped 1 frame(s) without a face: 4" in printed
+    assert "no shape space" in printed  # the built-in head: identity not fitted, and the output says so
     train = read_sequence(out / "train", check_images="full")
     test = read_sequence(out / "test", check_images="full")
     assert len(train) + len(test) == 9 and len(test) == 2  # frame 4 dropped; 0.32 s and 0.36 s are test
@@ -167,7 +150,14 @@ def test_whole_command_on_a_short_video(tmp_path, synthetic):
     for f in train.frames:
         assert np.abs(f.flame_keypoints).max() < 1 and f.flame_keypoints.shape == (70, 2)
         assert f.extra["fit_error_px"] < 6  # 128 px crops of a real face fitted with the built-in head
+    assert all(f.extra["landmark_pass"] == 2 for f in train.frames + test.frames)  # landmarked on the crops
+    assert np.abs(train.shape_params).max() == 0 and len(train.shape_params) == 100
     assert (out / "preview.png").is_file()
+    reader = imageio.get_reader(out / "preview.mp4", format="FFMPEG")
+    try:
+        assert sum(1 for _ in reader) == 9  # every kept frame
+    finally:
+        reader.close()
     ds = FrameDataset(open_split(out, "train"))
     item = ds[0]
     assert item is not None
@@ -182,3 +172,50 @@ def test_no_face_at_all(tmp_path):
     with pytest.raises(ImavatarError, match="no face detected in any of the 4 frames"):
         preprocess(tmp_path / "wall.mp4", tmp_path / "out", spec=None, progress=False)
     assert not (tmp_path / "out").exists()
+
+
+@needs_mediapipe
+def test_flame_shape_is_fitted_and_training_rebuilds_that_head(tmp_path, capsys):
+    """--flame: the shape is fitted, written as shape_params, and the head training builds from
+    the dataset (load_flame with those shape_params) is the head the tracker fitted."""
+    import torch
+
+    from imavatar.cli import main
+    from imavatar.data.locate import open_split
+    from imavatar.morphable.flame import load_flame_shape_space
+    from imavatar.morphable.head import MorphableHead
+    from imavatar.morphable.subject import resolve_subject
+    from imavatar.preprocess.tracking import LandmarkModel
+    from imavatar.train.trainer import training_subject
+    from preprocess_helpers import smooth_shape_basis, write_flame_npz
+
+    base = resolve_subject("builtin:0")
+    flame = write_flame_npz(tmp_path / "flame.npz", base, smooth_shape_basis(base, 10))
+    write_video(tmp_path / "me.mp4", astronaut_frames(6))
+    out = tmp_path / "data"
+    assert main(["preprocess", str(tmp_path / "me.mp4"), "--out", str(out), "--res", "128", "--iters", "150",
+                 "--flame", str(flame), "--quiet"]) == 0
+    assert "fitted 100 FLAME shape components" in capsys.readouterr().out
+    split = open_split(out, "train")
+    seq = split.sequences[0]
+    beta = seq.shape_params
+    assert beta.shape == (100,) and np.abs(beta[:10]).max() > 0.05 and np.abs(beta[10:]).max() == 0
+    assert seq.extra["preprocess"]["shape"]["fitted"] == 100
+
+    spec, name = training_subject(split, None, str(flame))
+    assert name == f"flame:{flame}"
+    recorded, _ = training_subject(split, None, None)  # the dataset names its model: no flag needed
+    np.testing.assert_array_equal(recorded.v_template, spec.v_template)
+    flame.rename(tmp_path / "moved.npz")
+    with pytest.raises(ImavatarError, match="tracked with the FLAME model .* pass --flame"):
+        training_subject(split, None, None)
+    (tmp_path / "moved.npz").rename(flame)
+    E = torch.from_numpy(np.stack([f.expression for f in seq.frames])).float()
+    P = torch.from_numpy(np.stack([f.pose for f in seq.frames])).float()
+    zero_shape, dirs = load_flame_shape_space(flame, 100)
+    with torch.no_grad():
+        trained = MorphableHead(spec).float()(E, P).landmarks
+        fitted = LandmarkModel(MorphableHead(zero_shape).float(), dirs)(E, P, torch.from_numpy(beta))[:, :68]
+    torch.testing.assert_close(trained, fitted, atol=1e-5, rtol=0)
+    for f in seq.frames:
+        assert f.extra["fit_error_px"] < 6
