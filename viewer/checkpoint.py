@@ -8,6 +8,8 @@ error), then:
      W [V, 5], and the texture field's colours at the canonical pose;
   3. drives the bones with the checkpoint's own head (its J(psi) and theta), and renders
      the implicit view with the library's tracer in a child process (render_worker.py);
+     volumetric methods (NerFACE) render by volume rendering there, and their mesh view shows
+     the density level set at the neutral expression moving rigidly with the head (`mesh_label`);
   4. takes the training frames' parameters, when recorded, as the slider histograms.
 """
 from __future__ import annotations
@@ -50,8 +52,10 @@ class CheckpointSource(HeadDrivenSource):
         self.path = Path(path)
         self.step = trained.step
         self._worker = RenderProcess(path, device)
+        # methods without per-vertex deformation say what their mesh view shows instead
+        self.mesh_label = getattr(avatar, "mesh_view_note", None)
         super().__init__(f"{path} (step {trained.step})", mesh, avatar.head.spec, self._render,
-                         "implicit render (sphere tracing, fast path)", dist)
+                         getattr(avatar, "render_label", "implicit render (sphere tracing, fast path)"), dist)
 
     def _render(self, expression, pose, camera, cancel):
         out = self._worker.render(expression, pose, camera.world_mat, camera.K(), camera.size, cancel)

@@ -117,6 +117,9 @@ def run_headless(args, source: AvatarSource, base: AvatarState, camera: OrbitCam
         frames = None
     viewer = HeadlessViewer(source, args.size, samples=args.samples, implicit_resolution=args.implicit_res,
                             implicit_channel=args.implicit_channel)
+    views = {args.view} if frames is None else {v for _, _, v in frames}
+    if source.mesh_label and views - {"implicit"}:
+        print(f"note: mesh view of {source.name}: {source.mesh_label}")
     if frames is None:
         if out.suffix.lower() != ".png":
             raise ImavatarError(f"--out {out}: one state is written as a .png file")

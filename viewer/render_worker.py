@@ -31,7 +31,7 @@ def _serve(conn, path: str, device: str) -> None:  # runs in the child
         import torch
 
         from imavatar.render.renderer import Renderer, render_image
-        from imavatar.train.model_io import load_trained_avatar
+        from imavatar.train.model_io import load_trained_avatar, make_renderer
 
         torch.set_num_threads(max(1, (os.cpu_count() or 2) - 1))  # leave a core to the window
         trained = load_trained_avatar(path, device)
@@ -43,10 +43,11 @@ def _serve(conn, path: str, device: str) -> None:  # runs in the child
             # one tracer per band size, all sharing one coarse mesh: the library's GL rasteriser
             # currently fails when one instance changes its image size
             if size not in renderers:
-                r = Renderer(avatar, "fast", trained.tracer)
-                if coarse["mesh"] is None:
-                    coarse["mesh"] = r.refresh_mesh()
-                r.mesh = coarse["mesh"]
+                r = make_renderer(avatar, "fast", trained.tracer)
+                if isinstance(r, Renderer):  # the sphere tracer's fast path (volume renderers have no mesh)
+                    if coarse["mesh"] is None:
+                        coarse["mesh"] = r.refresh_mesh()
+                    r.mesh = coarse["mesh"]
                 renderers[size] = r
             return renderers[size]
 

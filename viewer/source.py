@@ -82,6 +82,8 @@ class AvatarSource(ABC):
     name: str = "avatar"
     #: what the implicit view shows for this source; None when it has no implicit view
     implicit_label: str | None = None
+    #: a caveat about the mesh view (e.g. it cannot show expressions); None when it shows the avatar itself
+    mesh_label: str | None = None
 
     @abstractmethod
     def mesh(self) -> BakedMesh:

@@ -108,6 +108,8 @@ def draw_panel(app) -> None:
         if changed:
             app.implicit_channel = IMPLICIT_CHANNELS[i]
         imgui.text_wrapped(f"implicit: {app.implicit_text()}")
+    if app.view != "implicit" and app.source.mesh_label:
+        imgui.text_wrapped(f"mesh: {app.source.mesh_label}")
     _output_row(app)
 
     if imgui.collapsing_header("Expression", imgui.TreeNodeFlags_.default_open):

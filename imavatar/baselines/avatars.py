@@ -27,6 +27,10 @@ class ConditionedAvatar(ImplicitAvatar):
     """The canonical sdf also reads the frame's [expression, pose] (before any per-frame latent);
     without a condition (eikonal points, coarse mesh) it is evaluated at the canonical one."""
 
+    per_condition_geometry = True  # the surface itself changes with the condition: meshes are extracted per frame
+    mesh_view_note = ("canonical-condition surface moved by the deformer: this method's expressions live in its "
+                      "conditioned geometry, which only the implicit view shows")
+
     def __init__(self, head: MorphableHead, config: FieldsConfig, deformer):
         geometry = GeometryField(replace(config.geometry, latent_dim=config.geometry.latent_dim + CODE_DIM))
         super().__init__(head, config, geometry=geometry, deformer=deformer)

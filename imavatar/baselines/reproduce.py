@@ -16,7 +16,7 @@ from tqdm import tqdm
 
 from ..errors import ImavatarError
 
-ALL_METHODS = ("imavatar", "imavatar-unsup", "cnet", "fwdskin", "bmorph", "dnet")
+ALL_METHODS = ("imavatar", "imavatar-unsup", "cnet", "fwdskin", "bmorph", "dnet", "nerface")
 TABLE_METRICS = ("keypoint_error_px", "normal_error_deg", "l1", "psnr", "ssim", "lpips")
 PLOT_METRICS = ("keypoint_error_px", "normal_error_deg")
 PLOT_SCALARS = ("expression_norm", "jaw_magnitude")
@@ -151,7 +151,7 @@ def image_grid(runs: dict, data: Path, path: Path, columns: int = 4, device: str
     from ..data.dataset import FrameDataset
     from ..data.locate import open_split
     from ..render.renderer import render_image
-    from ..train.model_io import load_trained_avatar
+    from ..train.model_io import load_trained_avatar, make_renderer
 
     ds = FrameDataset(open_split(data, "test"), resolution=resolution, progress=False)
     strongest = max(range(len(ds)), key=lambda i: float(ds[i]["expression"].norm()))
@@ -159,11 +159,13 @@ def image_grid(runs: dict, data: Path, path: Path, columns: int = 4, device: str
     H, W = item["mask"].shape
     rows = []
     for method, run_dir in runs.items():
-        av = load_trained_avatar(run_dir / "ckpt.pt", device=device).avatar
+        trained = load_trained_avatar(run_dir / "ckpt.pt", device=device)
+        av = trained.avatar
+        renderer = make_renderer(av, "fast", trained.tracer)
         tiles = []
         for s in np.linspace(0.0, 1.0, columns):
             cond = av.condition(float(s) * item["expression"][None].to(av.device), item["pose"][None].to(av.device))
-            out = render_image(av, cond, item["world_mat"], item["K"], H, W)
+            out = render_image(av, cond, item["world_mat"], item["K"], H, W, renderer=renderer)
             tiles.append(out["rgb"].clamp(0, 1).cpu().numpy())
         rows.append(np.concatenate(tiles, 1))
     grid = (np.concatenate(rows, 0) * 255).round().astype(np.uint8)
@@ -195,6 +197,9 @@ def reproduce(out: str | Path, cfg: ReproduceConfig, progress: bool = True) -> d
     columns = ["method", "subjects", "steps", *TABLE_METRICS]
     note = ("Mean over subjects of the test (extrapolation) split; image metrics on the face interior. "
             "keypoint error in pixels, normal error in degrees.\n\n")
+    undefined = sorted({m for m, runs in results.items() for r in runs if r.get("keypoint_note")})
+    if undefined:
+        note += f"Keypoint error is not defined for {', '.join(undefined)} (no landmark correspondence).\n\n"
     write_markdown(out / "table.md", note + markdown_table(rows, columns))
     (out / "table.json").write_text(json.dumps(to_jsonable({"rows": rows, "subjects": cfg.subjects}), indent=1))
     plot = plot_errors(results, out / "fig4_errors.png")

@@ -23,6 +23,8 @@ def metrics_markdown(metrics: dict, title: str) -> str:
     rows = [{"region": r, **{k: metrics[r][k] for k in ("l1", "psnr", "ssim", "lpips")}} for r in ("face", "mask")]
     text = [f"# {title}", "", markdown_table(rows), "",
             markdown_table([{k: metrics[k] for k in ("normal_error_deg", "keypoint_error_px", "chamfer", "frames")}]), ""]
+    if metrics.get("keypoint_note"):
+        text += [f"Note: {metrics['keypoint_note']}.", ""]
     for name, bins in metrics["bins"].items():
         text += [f"## by {name}", "", binned_table(bins, name, ["face_psnr", "normal_error_deg", "keypoint_error_px"]), ""]
     return "\n".join(text)
@@ -46,4 +48,6 @@ def run(args) -> int:
     print(f"{metrics['frames']} frames: face PSNR {format_value(f['psnr'])} dB, SSIM {format_value(f['ssim'])}, "
           f"normal error {format_value(metrics['normal_error_deg'])} deg, keypoints "
           f"{format_value(metrics['keypoint_error_px'])} px -> {out}")
+    if metrics.get("keypoint_note"):
+        print(f"note: {metrics['keypoint_note']}")
     return 0

@@ -24,19 +24,17 @@ def run(args) -> int:
     import torch
 
     from imavatar.errors import ImavatarError
-    from imavatar.extract.avatar_mesh import bake_mesh, canonical_mesh, posed_trimesh
+    from imavatar.extract.avatar_mesh import AvatarGeometry
     from imavatar.morphable.params import parse_expression, parse_pose
     from imavatar.train.model_io import load_trained_avatar, resolve_device
 
     trained = load_trained_avatar(args.checkpoint, resolve_device(args.device))
     avatar = trained.avatar
-    mesh = canonical_mesh(avatar, args.res, progress=True)
+    # surface avatars: one canonical mesh, deformed; volumetric ones: a level set per condition
+    geometry = AvatarGeometry(avatar, args.res, progress=True)
     if args.canonical:
-        baked = bake_mesh(avatar, mesh)
-        mesh.visual.vertex_colors = baked.colors_uint8
-        _export(mesh, Path(args.out))
+        _export(geometry.canonical(), Path(args.out))
         return 0
-    baked = bake_mesh(avatar, mesh)
     if args.sequence or args.frame is not None:
         if not args.data:
             raise ImavatarError("--frame/--sequence need --data")
@@ -46,7 +44,7 @@ def run(args) -> int:
             out.mkdir(parents=True, exist_ok=True)
             for i, (e, p) in enumerate(params):
                 cond = avatar.condition(e[None].to(avatar.device), p[None].to(avatar.device))
-                _export(posed_trimesh(avatar, baked, cond), out / f"{i + 1:05d}.ply")
+                _export(geometry.posed(cond), out / f"{i + 1:05d}.ply")
             print(f"wrote {len(params)} meshes to {out}")
             return 0
         if not 0 <= args.frame < len(params):
@@ -55,7 +53,7 @@ def run(args) -> int:
     else:
         expr, pose = parse_expression(args.expression), parse_pose(args.pose)
     cond = avatar.condition(expr[None].to(avatar.device, torch.float32), pose[None].to(avatar.device, torch.float32))
-    _export(posed_trimesh(avatar, baked, cond), Path(args.out))
+    _export(geometry.posed(cond), Path(args.out))
     return 0
 
 

@@ -14,7 +14,8 @@ def add_arguments(parser) -> None:
     parser.add_argument("--res", type=int, help="resolution (default: the training resolution)")
     parser.add_argument("--own-camera", action="store_true",
                         help="use the avatar's default camera instead of the sequence's cameras")
-    parser.add_argument("--tracer", default="fast", choices=["fast", "dense"])
+    parser.add_argument("--tracer", default="fast", choices=["fast", "dense"],
+                        help="sphere tracer of surface avatars (volumetric ones use their own renderer)")
     parser.add_argument("--max-frames", type=int)
     parser.add_argument("--device", default="auto")
 
@@ -30,8 +31,8 @@ def run(args) -> int:
     from imavatar.data.camera import default_world_mat, intrinsics_matrix
     from imavatar.data.locate import open_split
     from imavatar.errors import ImavatarError
-    from imavatar.render.renderer import Renderer, render_image
-    from imavatar.train.model_io import load_trained_avatar, resolve_device
+    from imavatar.render.renderer import render_image
+    from imavatar.train.model_io import load_trained_avatar, make_renderer, resolve_device
     from imavatar.train.validation import normals_to_rgb, to_uint8
 
     device = resolve_device(args.device)
@@ -40,7 +41,7 @@ def run(args) -> int:
     res = args.res or int(trained.config["resolution"])
     sp = open_split(args.data, args.split)
     items = sp.items[: args.max_frames] if args.max_frames else sp.items
-    renderer = Renderer(avatar, args.tracer, trained.tracer)
+    renderer = make_renderer(avatar, args.tracer, trained.tracer)
     out = Path(args.out)
     (out / "rgb").mkdir(parents=True, exist_ok=True)
     (out / "normal").mkdir(parents=True, exist_ok=True)

@@ -11,7 +11,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--minutes-per-run", type=float, help="training budget of every run (minutes)")
     parser.add_argument("--iters-per-run", type=int, help="or a step budget of every run")
     parser.add_argument("--out", required=True, help="output folder (resumable: finished runs are skipped)")
-    parser.add_argument("--methods", help="comma list (default: imavatar,imavatar-unsup,cnet,fwdskin,bmorph,dnet)")
+    parser.add_argument("--methods", help="comma list (default: imavatar,imavatar-unsup,cnet,fwdskin,bmorph,dnet,nerface)")
     parser.add_argument("--res", type=int, default=64, help="image resolution of the synthetic subjects")
     parser.add_argument("--train-frames", type=int, default=120, help="training frames per subject")
     parser.add_argument("--test-frames", type=int, default=30, help="test frames per subject")

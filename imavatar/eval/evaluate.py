@@ -4,7 +4,9 @@ Metrics follow the paper (Sec. 4.3): image similarity on the face interior (conv
 the 68 GT keypoints) and on the whole GT mask, the angular error of deformed-space normals
 against GT normal maps, the keypoint error of the avatar's own geometry (the morphable
 head's canonical landmarks carried through the learned deformation, projected), and,
-where GT meshes exist, chamfer distance of the posed extracted mesh.
+where GT meshes exist, chamfer distance of the posed extracted mesh (the frame's own level set
+for avatars whose geometry is extracted per condition). Avatars without a correspondence to the
+template's landmarks (a `keypoint_note` saying why) get no keypoint error.
 """
 from __future__ import annotations
 
@@ -19,8 +21,9 @@ from tqdm import tqdm
 from ..data.camera import keypoints_to_pixels, project
 from ..data.dataset import FrameDataset
 from ..data.locate import open_split
-from ..extract.avatar_mesh import bake_mesh, canonical_mesh, posed_vertices
-from ..render.renderer import Renderer, render_image
+from ..extract.avatar_mesh import AvatarGeometry
+from ..render.renderer import render_image
+from ..train.model_io import make_renderer
 from . import image_metrics as im
 from .binning import bin_metrics, frame_scalars, mean_metrics
 from .geometry_metrics import compare_meshes, keypoint_error_px
@@ -37,8 +40,11 @@ def _image_metrics(pred: np.ndarray, gt: np.ndarray, region: np.ndarray, where: 
 
 
 @torch.no_grad()
-def avatar_keypoints(avatar, cond, world_mat: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
-    """The head's 68 canonical landmarks moved by the learned deformation and projected: [68, 2] pixels."""
+def avatar_keypoints(avatar, cond, world_mat: torch.Tensor, K: torch.Tensor) -> torch.Tensor | None:
+    """The head's 68 canonical landmarks moved by the learned deformation and projected: [68, 2] pixels;
+    None for avatars without such a correspondence (see their keypoint_note)."""
+    if getattr(avatar, "keypoint_note", None) is not None:
+        return None
     head = avatar.head
     lmk_c = head.landmarks(head.canonical_mesh()[None])  # [1, 68, 3]
     lmk_d = avatar.deformer.forward_map(lmk_c.to(avatar.dtype), cond)
@@ -56,11 +62,9 @@ def evaluate(trained, data_dir: str | Path, split: str = "test", resolution: int
         step = int(np.ceil(len(sp.items) / max_frames))
         sp.items = sp.items[::step]
     ds = FrameDataset(sp, resolution=resolution, cache=False, progress=progress)  # one pass: nothing to cache
-    renderer = Renderer(avatar, method, trained.tracer)
-    baked = None
+    renderer = make_renderer(avatar, method, trained.tracer)
     has_meshes = any(seq.has_folder("mesh") for seq in sp.sequences)
-    if has_meshes:
-        baked = bake_mesh(avatar, canonical_mesh(avatar, mesh_resolution))
+    geometry = AvatarGeometry(avatar, mesh_resolution) if has_meshes else None
     per_frame = []
     for i in tqdm(range(len(ds)), desc=f"eval {split}", disable=not progress):
         item = ds[i]
@@ -81,21 +85,23 @@ def evaluate(trained, data_dir: str | Path, split: str = "test", resolution: int
             region = face & item["normal_mask"].numpy() & out["mask"].cpu().numpy()
             row["normal_error_deg"] = (normal_angular_error_deg(out["normal"].cpu().numpy(), item["normal"].numpy(),
                                                                 region, context=where) if region.any() else None)
-        pred_kp = avatar_keypoints(avatar, cond, item["world_mat"].to(dev), item["K"].to(dev)).cpu()
-        row["keypoint_error_px"] = keypoint_error_px(pred_kp.numpy(), kp_px.numpy(), context=where)
+        pred_kp = avatar_keypoints(avatar, cond, item["world_mat"].to(dev), item["K"].to(dev))
+        row["keypoint_error_px"] = (None if pred_kp is None else
+                                    keypoint_error_px(pred_kp.cpu().numpy(), kp_px.numpy(), context=where))
         mesh_path = seq.extra_path(f, "mesh", ".ply")
-        if baked is not None and mesh_path.is_file():
+        if geometry is not None and mesh_path.is_file():
             gt_mesh = trimesh.load(mesh_path, process=False)
-            verts = posed_vertices(avatar, baked, cond).cpu().numpy()
-            geo = compare_meshes(verts, baked.faces, gt_mesh.vertices, gt_mesh.faces, n_samples=20000, context=where)
+            posed = geometry.posed(cond)
+            geo = compare_meshes(posed.vertices, posed.faces, gt_mesh.vertices, gt_mesh.faces, n_samples=20000,
+                                 context=where)
             row["chamfer"], row["normal_consistency"] = geo["chamfer"], geo["normal_consistency"]
         per_frame.append(row)
         if image_dir is not None:
             _save_pair(Path(image_dir) / f"{i:05d}.png", pred, gt, out)
-    return summarize(per_frame, sp, ds, n_bins)
+    return summarize(per_frame, sp, ds, n_bins, keypoint_note=getattr(avatar, "keypoint_note", None))
 
 
-def summarize(per_frame: list[dict], sp, ds, n_bins: int = 5) -> dict:
+def summarize(per_frame: list[dict], sp, ds, n_bins: int = 5, keypoint_note: str | None = None) -> dict:
     numeric = [{k: v for k, v in r.items() if k not in ("index", "frame")} for r in per_frame]
     means = mean_metrics(numeric)
     frames = [sp.frame(i) for i in range(len(sp))]
@@ -110,6 +116,7 @@ def summarize(per_frame: list[dict], sp, ds, n_bins: int = 5) -> dict:
         "mask": {k: means.get(f"mask_{k}") for k in IMAGE_METRICS},
         "normal_error_deg": means.get("normal_error_deg"),
         "keypoint_error_px": means.get("keypoint_error_px"),
+        "keypoint_note": keypoint_note,  # why keypoint_error_px is missing, when it is
         "chamfer": means.get("chamfer"),
         "normal_consistency": means.get("normal_consistency"),
         "frames": len(per_frame),

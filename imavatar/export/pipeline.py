@@ -84,7 +84,11 @@ def checkpoint_source(src: str, opts: ExportOptions):
     from ..extract.avatar_mesh import bake_mesh, canonical_mesh
     from ..train.model_io import load_trained_avatar, resolve_device
 
-    avatar = load_trained_avatar(src, resolve_device(opts.device)).avatar
+    trained = load_trained_avatar(src, resolve_device(opts.device))
+    avatar = trained.avatar
+    if getattr(avatar, "per_condition_geometry", False):
+        raise ImavatarError(f"{src}: a {trained.method} avatar's expressions live in a conditioned field, which "
+                            "glTF morph targets cannot hold; use `imavatar mesh` for per-frame meshes")
     mesh = canonical_mesh(avatar, opts.res, progress=opts.progress)
     if opts.decimate:
         v, f = decimate_to(np.asarray(mesh.vertices), np.asarray(mesh.faces), opts.decimate)

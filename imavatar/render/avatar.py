@@ -23,7 +23,29 @@ from .normals import deformed_normal
 JAW = slice(3 * JOINT_NAMES.index("jaw"), 3 * JOINT_NAMES.index("jaw") + 3)
 
 
-class ImplicitAvatar(nn.Module):
+class HeadDriven(nn.Module):
+    """A module driven by a morphable head (`self.head`): it lives on the head's device and dtype and
+    turns FLAME parameters into a Condition."""
+
+    head: MorphableHead
+
+    @property
+    def device(self) -> torch.device:
+        return self.head.v_template.device
+
+    @property
+    def dtype(self) -> torch.dtype:
+        return self.head.v_template.dtype
+
+    def condition(self, expression: Tensor, pose: Tensor, latent: Tensor | None = None) -> Condition:
+        """expression: [B, 50], pose: [B, 15], latent: [B, L] or None -> Condition"""
+        return Condition.from_head(self.head, expression, pose, latent)
+
+    def canonical_condition(self, batch: int = 1) -> Condition:
+        return self.condition(*self.head.canonical_condition(batch))
+
+
+class ImplicitAvatar(HeadDriven):
     def __init__(self, head: MorphableHead, config: FieldsConfig | None = None, geometry: nn.Module | None = None,
                  deformer: Deformer | None = None, texture: nn.Module | None = None,
                  search: SearchConfig | None = None):
@@ -40,22 +62,6 @@ class ImplicitAvatar(nn.Module):
     def from_preset(cls, head: MorphableHead, name: str = "cpu", latent_dim: int = 0,
                     device=None) -> "ImplicitAvatar":
         return cls(head, preset(name, latent_dim)).to(device or torch.device("cpu"))
-
-    @property
-    def device(self) -> torch.device:
-        return self.head.v_template.device
-
-    @property
-    def dtype(self) -> torch.dtype:
-        return self.head.v_template.dtype
-
-    # ------------------------------------------------------------------ conditions
-    def condition(self, expression: Tensor, pose: Tensor, latent: Tensor | None = None) -> Condition:
-        """expression: [B, 50], pose: [B, 15], latent: [B, L] or None -> Condition"""
-        return Condition.from_head(self.head, expression, pose, latent)
-
-    def canonical_condition(self, batch: int = 1) -> Condition:
-        return self.condition(*self.head.canonical_condition(batch))
 
     # ------------------------------------------------------------------ geometry
     def _latent(self, x: Tensor, frame: Tensor | None, cond: Condition | None) -> Tensor | None:

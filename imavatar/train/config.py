@@ -9,7 +9,8 @@ from ..errors import ImavatarError
 @dataclass
 class TrainConfig:
     method: str = "imavatar"
-    """deformation model: imavatar, imavatar-unsup (no FLAME loss, the paper's 'Ours-') or a baseline"""
+    """imavatar, imavatar-unsup (no FLAME loss, the paper's 'Ours-'), a deformation baseline (cnet, fwdskin,
+    bmorph, dnet) or nerface (a volume-rendered radiance field)"""
     preset: str = "cpu"
     """network sizes: 'cpu' (small, for a laptop CPU) or 'paper' (the paper's sizes)"""
     resolution: int = 64
@@ -42,13 +43,13 @@ class TrainConfig:
     eikonal_points: int = 512
     """random canonical points per step for the eikonal term"""
     tracer: str = "fast"
-    """'fast' (mesh-seeded correspondences) or 'dense' (the reference ray marcher)"""
+    """'fast' (mesh-seeded correspondences) or 'dense' (the reference ray marcher); nerface volume-renders"""
     mesh_refresh_every: int = 100
     """steps between coarse-mesh refreshes of the fast path"""
     mesh_resolution: int = 64
     """marching-cubes grid of the fast path's coarse mesh"""
     latent_dim: int = 0
-    """per-frame latent code length for the geometry (0 = none)"""
+    """per-frame latent code length for the geometry (0 = none; nerface always has one, 32 values by default)"""
     refine_pose: bool = False
     """learn per-frame corrections of the tracked pose and camera translation"""
     val_every: int = 250

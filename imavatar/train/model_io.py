@@ -18,6 +18,7 @@ from ..morphable.head import MorphableHead
 from ..morphable.spec import HeadSpec
 from ..render.avatar import ImplicitAvatar
 from ..render.config import TracerConfig
+from ..render.renderer import Renderer
 from .checkpoint import load_checkpoint
 
 
@@ -25,8 +26,8 @@ METHODS = ("imavatar", "imavatar-unsup")  # the paper's baselines register in im
 
 
 def method_names() -> tuple:
-    from ..baselines import BASELINES
-    return METHODS + tuple(BASELINES)
+    from ..baselines import ALL_BASELINES
+    return METHODS + ALL_BASELINES
 
 
 def build_avatar(spec: HeadSpec, preset_name: str, latent_dim: int = 0, device="cpu", method: str = "imavatar",
@@ -40,6 +41,14 @@ def build_avatar(spec: HeadSpec, preset_name: str, latent_dim: int = 0, device="
         raise ImavatarError(f"--method: unknown method '{method}', expected one of {list(method_names())}")
     from ..baselines import build_baseline
     return build_baseline(method, head, config).to(device)
+
+
+def make_renderer(avatar, tracer: str = "fast", config: TracerConfig | None = None):
+    """The renderer of an avatar: its own when it brings one (volumetric baselines: `make_renderer`),
+    else the sphere tracer with the given method ('fast' or 'dense'). Both give RayOutputs per ray
+    and work with render_image."""
+    own = getattr(avatar, "make_renderer", None)
+    return own(config) if own is not None else Renderer(avatar, tracer, config)
 
 
 @dataclass

@@ -26,7 +26,6 @@ from ..morphable.spec import HeadSpec
 from ..morphable.subject import DEFAULT_SUBJECT, resolve_subject
 from ..render.config import TracerConfig
 from ..render.rays import Rays
-from ..render.renderer import Renderer
 from . import losses as L
 from .checkpoint import keep_periodic_copy, load_checkpoint, save_checkpoint
 from .config import TrainConfig
@@ -34,7 +33,7 @@ from .distributed import DistContext
 from .frame_codes import FrameCodes
 from .guard import DivergenceGuard
 from .logger import ScalarLogger
-from .model_io import build_avatar
+from .model_io import build_avatar, make_renderer
 from .pseudo_gt import NearestVertexLookup
 from .validation import save_validation_image
 
@@ -87,9 +86,11 @@ class Trainer:
         else:
             self.spec, self.subject = training_subject(split, subject, flame)
         self.avatar = build_avatar(self.spec, cfg.preset, cfg.latent_dim, self.device, method=cfg.method)
-        self.codes = FrameCodes(len(self.dataset), cfg.latent_dim, cfg.refine_pose).to(self.device)
-        self.renderer = Renderer(self.avatar, cfg.tracer, TracerConfig(mesh_refresh_every=cfg.mesh_refresh_every,
-                                                                                mesh_resolution=cfg.mesh_resolution))
+        # methods that always carry a per-frame code (NerFACE) say how long it is
+        latent_dim = getattr(self.avatar, "frame_latent_dim", cfg.latent_dim)
+        self.codes = FrameCodes(len(self.dataset), latent_dim, cfg.refine_pose).to(self.device)
+        self.renderer = make_renderer(self.avatar, cfg.tracer, TracerConfig(mesh_refresh_every=cfg.mesh_refresh_every,
+                                                                            mesh_resolution=cfg.mesh_resolution))
         self.optimizer = torch.optim.Adam(self.trainable_parameters(), lr=cfg.lr)
         self.pseudo_gt = NearestVertexLookup.from_head(self.avatar.head, cfg.flame_max_distance)
         self.guard = DivergenceGuard()
@@ -180,6 +181,25 @@ class Trainer:
         cfg, dev = self.cfg, self.device
         hit, gt_rgb, gt_mask = out.hit[0], rb.rgb.to(dev), rb.mask.to(dev)
         inside = hit & gt_mask
+        own = getattr(self.avatar, "training_losses", None)  # volumetric methods bring their own objective
+        if own is not None:
+            terms = own(out, gt_rgb, gt_mask, cfg)
+            total = terms.pop("total") * hit.shape[0] / cfg.rays  # this rank's share of the batch
+        else:
+            terms, total = self._surface_losses(out, gt_rgb, gt_mask, generator)
+        if self.step in self._nan_steps:
+            total = total * float("nan")
+        terms["total"] = total
+        with torch.no_grad():
+            terms["psnr"] = L.psnr(out.rgb[0][inside], gt_rgb[inside]) if inside.any() else torch.tensor(0.0)
+            terms["hit_iou"] = (hit & gt_mask).sum() / (hit | gt_mask).sum().clamp_min(1)
+        return terms
+
+    def _surface_losses(self, out, gt_rgb, gt_mask, generator: torch.Generator) -> tuple[dict, torch.Tensor]:
+        """Eq. 11-14 (+ eikonal and volume skinning-weight terms) -> terms, total"""
+        cfg, dev = self.cfg, self.device
+        hit = out.hit[0]
+        inside = hit & gt_mask
         terms = {"rgb": L.rgb_loss(out.rgb[0], gt_rgb, inside),
                  "mask": L.mask_loss(out.sdf[0], gt_mask.float(), ~inside & out.sdf_valid[0], cfg.mask_alpha)}
         # per-rank losses are means over this rank's rays; rescale to the global batch
@@ -208,13 +228,7 @@ class Trainer:
                 gt, _ = self.pseudo_gt(pts)
                 terms["volume_w"] = ((fields["W"] - gt["W"]) ** 2).sum(-1).mean()
                 total = total + cfg.volume_w_weight * terms["volume_w"] * point_share
-        if self.step in self._nan_steps:
-            total = total * float("nan")
-        terms["total"] = total
-        with torch.no_grad():
-            terms["psnr"] = L.psnr(out.rgb[0][inside], gt_rgb[inside]) if inside.any() else torch.tensor(0.0)
-            terms["hit_iou"] = (hit & gt_mask).sum() / (hit | gt_mask).sum().clamp_min(1)
-        return terms
+        return terms, total
 
     def train_step(self) -> dict:
         generator = torch.Generator().manual_seed(self.cfg.seed * 1_000_003 + self.step)

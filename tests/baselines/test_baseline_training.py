@@ -5,7 +5,7 @@ import torch
 
 from imavatar.baselines import BASELINES
 from imavatar.eval.evaluate import evaluate
-from imavatar.extract.avatar_mesh import bake_mesh, canonical_mesh, posed_trimesh
+from imavatar.extract.avatar_mesh import AvatarGeometry, bake_mesh, canonical_mesh, posed_trimesh
 from imavatar.render.rays import Rays
 from imavatar.render.renderer import Renderer
 from imavatar.train.config import TrainConfig
@@ -60,3 +60,28 @@ def test_supervised_baselines_expose_their_flame_terms_with_gradients(method, ti
     loss.backward()
     grads = [p.grad for p in trainer.avatar.deformer.parameters() if p.grad is not None]
     assert float(loss) > 0 and grads and any(g.abs().sum() > 0 for g in grads)
+
+
+@pytest.mark.parametrize("method", ["cnet", "fwdskin"])
+def test_conditioned_baselines_mesh_each_frames_own_surface(method, tiny_dataset, tmp_path):
+    """Their sdf reads the expression: a frame's mesh is its own level set, not the canonical one moved."""
+    av = Trainer(tiny_dataset, tmp_path / "run", tiny(method), progress=False).avatar.eval()
+    with torch.no_grad():  # the geometric init gives the code inputs zero weight: give them some
+        gen = torch.Generator().manual_seed(0)
+        geo_net = av.geometry
+        for p in geo_net.layers[0].parameters():
+            if p.ndim == 2 and p.shape[1] == geo_net.d_in:
+                p[:, -geo_net.latent_dim:] += 0.0005 * torch.randn(p.shape[0], geo_net.latent_dim, generator=gen)
+    geo = AvatarGeometry(av, 32)
+    assert geo.per_condition
+    cond = av.condition(torch.full((1, 50), 3.0), torch.zeros(1, 15))  # zero pose: deformed = field space
+    own = geo.posed(cond)
+    moved = posed_trimesh(av, bake_mesh(av, canonical_mesh(av, 32)), cond)
+
+    def level(mesh):
+        v = torch.as_tensor(np.asarray(mesh.vertices), dtype=av.dtype)
+        with torch.no_grad():
+            return av.sdf_points(v, torch.zeros(len(v), dtype=torch.long), cond).abs().mean().item()
+
+    voxel = 2 * 1.2 / 31
+    assert level(own) < 0.1 * voxel < level(moved), (level(own), level(moved))
