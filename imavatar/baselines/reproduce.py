@@ -145,8 +145,10 @@ def plot_errors(results: dict, path: Path) -> Path:
 @torch.no_grad()
 def image_grid(runs: dict, data: Path, path: Path, columns: int = 4, device: str = "cpu",
                resolution: int | None = None) -> Path:
-    """Fig.-3 style: rows = methods, columns = the strongest test expression scaled 0 .. 1 (its pose and camera)."""
-    from PIL import Image
+    """Fig.-3 style: rows = methods (named on the left) and the ground truth, columns = the strongest
+    test expression scaled 0 .. 1 (its pose and camera), colour then normals; the ground truth
+    exists only for the full expression (the last column of each half)."""
+    from PIL import Image, ImageDraw
 
     from ..data.dataset import FrameDataset
     from ..data.locate import open_split
@@ -157,20 +159,38 @@ def image_grid(runs: dict, data: Path, path: Path, columns: int = 4, device: str
     strongest = max(range(len(ds)), key=lambda i: float(ds[i]["expression"].norm()))
     item = ds[strongest]
     H, W = item["mask"].shape
-    rows = []
+    scales = np.linspace(0.0, 1.0, columns)
+
+    def normal_tile(normal, mask) -> np.ndarray:
+        return np.where(mask[..., None], normal * 0.5 + 0.5, 1.0)
+
+    rows, labels = [], []
     for method, run_dir in runs.items():
         trained = load_trained_avatar(run_dir / "ckpt.pt", device=device)
         av = trained.avatar
         renderer = make_renderer(av, "fast", trained.tracer)
-        tiles = []
-        for s in np.linspace(0.0, 1.0, columns):
-            cond = av.condition(float(s) * item["expression"][None].to(av.device), item["pose"][None].to(av.device))
+        colour, normals = [], []
+        for sc in scales:
+            cond = av.condition(float(sc) * item["expression"][None].to(av.device), item["pose"][None].to(av.device))
             out = render_image(av, cond, item["world_mat"], item["K"], H, W, renderer=renderer)
-            tiles.append(out["rgb"].clamp(0, 1).cpu().numpy())
-        rows.append(np.concatenate(tiles, 1))
-    grid = (np.concatenate(rows, 0) * 255).round().astype(np.uint8)
+            colour.append(out["rgb"].clamp(0, 1).cpu().numpy())
+            normals.append(normal_tile(out["normal"].cpu().numpy(), out["mask"].cpu().numpy()))
+        rows.append(np.concatenate(colour + normals, 1))
+        labels.append(method)
+    blank = np.ones((H, W, 3))
+    gt_normal = (normal_tile(item["normal"].numpy(), item["normal_mask"].numpy()) if "normal" in item else blank)
+    rows.append(np.concatenate([blank] * (columns - 1) + [item["image"].numpy()]
+                               + [blank] * (columns - 1) + [gt_normal], 1))
+    labels.append("ground truth")
+    grid = (np.concatenate(rows, 0).clip(0, 1) * 255).round().astype(np.uint8)
+    margin = 110  # room for the method names
+    canvas = Image.new("RGB", (grid.shape[1] + margin, grid.shape[0]), "white")
+    canvas.paste(Image.fromarray(grid), (margin, 0))
+    draw = ImageDraw.Draw(canvas)
+    for r, label in enumerate(labels):
+        draw.text((6, r * H + H // 2 - 6), label, fill="black")
     path.parent.mkdir(parents=True, exist_ok=True)
-    Image.fromarray(grid).save(path)
+    canvas.save(path)
     return path
 
 

@@ -30,7 +30,11 @@ def test_reproduce_tiny_grid_writes_table_plot_grid_and_skips_finished_runs(tmp_
     assert "| imavatar |" in (out / "table.md").read_text()
     assert Image.open(out / "fig4_errors.png").size[0] > 100
     grid = np.asarray(Image.open(out / "fig3_grid.png"))
-    assert grid.shape == (2 * 24, 4 * 24, 3) and grid.std() > 0
+    # rows: 2 methods + ground truth; columns: names, 4 colour and 4 normal tiles
+    assert grid.shape == (3 * 24, 110 + 8 * 24, 3) and grid.std() > 0
+    gt_colour = grid[2 * 24:, 110 + 3 * 24:110 + 4 * 24]
+    assert (grid[2 * 24:, 110:110 + 24] == 255).all() and gt_colour.std() > 0  # GT only at full strength
+    assert (grid[:2 * 24, :110] < 128).any()  # the method names are written
     done = out / "runs" / "builtin_0" / "cnet" / "metrics.json"
     stamp = done.stat().st_mtime_ns
     assert main(argv) == 0  # everything finished: nothing is retrained or re-evaluated

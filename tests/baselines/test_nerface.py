@@ -221,4 +221,4 @@ def test_reproduce_grid_with_nerface(tmp_path):
     assert row["method"] == "nerface" and row["keypoint_error_px"] is None and np.isfinite(row["psnr"])
     assert "not defined for nerface" in (out / "table.md").read_text()
     grid = np.asarray(Image.open(out / "fig3_grid.png"))
-    assert grid.shape == (24, 4 * 24, 3) and grid.std() > 0
+    assert grid.shape == (2 * 24, 110 + 8 * 24, 3) and grid.std() > 0  # nerface + ground truth rows
