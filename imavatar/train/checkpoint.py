@@ -77,21 +77,31 @@ def save_checkpoint(path, state: dict, *, format: str = FORMAT, version: int = V
     if not isinstance(state, dict):
         raise ImavatarError(f"{path}: checkpoint state must be a dict, got {type(state).__name__}")
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    remove_stale_temp_files(path)
-    # the pid in the name tells a later save whether the writer of a leftover file is gone
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f"{_temp_prefix(path)}{os.getpid()}.", suffix=".tmp")
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        remove_stale_temp_files(path)
+        # the pid in the name tells a later save whether the writer of a leftover file is gone
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f"{_temp_prefix(path)}{os.getpid()}.", suffix=".tmp")
+    except OSError as err:  # read-only or missing folder, no permission
+        raise _write_error(path, err) from None
     try:
         with os.fdopen(fd, "wb") as f:
             torch.save({"format": format, "version": int(version), "state": state}, f)
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as err:
         Path(tmp).unlink(missing_ok=True)
+        if isinstance(err, OSError):  # e.g. a full disk: the old file was never touched
+            raise _write_error(path, err) from None
         raise
     _fsync_dir(path.parent)
     return path
+
+
+def _write_error(path: Path, err: OSError) -> ImavatarError:
+    kept = " (the previous checkpoint is unchanged)" if path.is_file() else ""
+    return ImavatarError(f"{path}: cannot write the checkpoint: {err.strerror or err}{kept}")
 
 
 _STRING_OPS = {"BINUNICODE", "SHORT_BINUNICODE", "UNICODE", "BINUNICODE8"}

@@ -1,4 +1,5 @@
 import dataclasses
+import errno
 import os
 import pickle
 import random
@@ -76,6 +77,51 @@ def test_failed_save_keeps_previous_file(tmp_path):
         ck.save_checkpoint(path, {"step": 2, "bad": lambda: None})
     assert ck.load_checkpoint(path) == {"step": 1}
     assert [p.name for p in tmp_path.iterdir()] == ["ckpt.pt"]
+
+
+def _disk_full(monkeypatch):
+    """Writes of the checkpoint go to /dev/full: the kernel answers ENOSPC, as on a full disk."""
+    real_fdopen = os.fdopen
+
+    def fdopen(fd, mode="r", *args, **kwargs):
+        os.close(fd)
+        return real_fdopen(os.open("/dev/full", os.O_WRONLY), mode, *args, **kwargs)
+
+    monkeypatch.setattr(ck.os, "fdopen", fdopen)
+
+
+def _read_only_folder(monkeypatch, path):
+    """Creating the temporary file fails as on a read-only mount (root ignores chmod, so EROFS is raised)."""
+    def mkstemp(*args, **kwargs):
+        raise OSError(errno.EROFS, os.strerror(errno.EROFS), str(path))
+
+    monkeypatch.setattr(ck.tempfile, "mkstemp", mkstemp)
+
+
+@pytest.mark.parametrize("fault", ["disk_full", "read_only"])
+def test_unwritable_output_gives_one_clear_line_and_keeps_the_previous_checkpoint(fault, tmp_path, monkeypatch):
+    path = ck.save_checkpoint(tmp_path / "ckpt.pt", {"step": 1, "w": torch.arange(1000.0)})
+    before = path.read_bytes()
+    _disk_full(monkeypatch) if fault == "disk_full" else _read_only_folder(monkeypatch, tmp_path)
+    with pytest.raises(ImavatarError) as info:
+        ck.save_checkpoint(path, {"step": 2, "w": torch.zeros(1000)})
+    msg = str(info.value)
+    assert "\n" not in msg and str(path) in msg and "previous checkpoint is unchanged" in msg
+    assert ("No space left" in msg) if fault == "disk_full" else ("Read-only" in msg)
+    assert path.read_bytes() == before
+    assert [p.name for p in tmp_path.iterdir()] == ["ckpt.pt"]  # no temporary file left behind
+
+
+@pytest.mark.skipif(os.geteuid() == 0, reason="root writes into read-only folders")
+def test_really_read_only_folder(tmp_path):
+    path = ck.save_checkpoint(tmp_path / "ckpt.pt", {"step": 1})
+    tmp_path.chmod(0o555)
+    try:
+        with pytest.raises(ImavatarError, match="cannot write the checkpoint"):
+            ck.save_checkpoint(path, {"step": 2})
+    finally:
+        tmp_path.chmod(0o755)
+    assert ck.load_checkpoint(path) == {"step": 1}
 
 
 def test_periodic_copies(tmp_path):
