@@ -27,6 +27,17 @@ POSE_NAMES = tuple(f"{alias}_{axis}" for alias in JOINT_ALIASES for axis in AXES
 EYES_NAMES = tuple(f"eyes_{axis}" for axis in AXES)
 PARAM_NAMES = EXPR_NAMES + POSE_NAMES + EYES_NAMES
 
+
+
+def expression_labels(head_name: str) -> tuple[str, ...]:
+    """Slider labels of the 50 coefficients: the built-in heads' components have names
+    ('expr0 smile'); FLAME's are unnamed PCA directions ('expr0')."""
+    if head_name.startswith("builtin:"):
+        from imavatar.morphable import EXPRESSION_NAMES
+        return tuple(f"{n} {label}" for n, label in zip(EXPR_NAMES, EXPRESSION_NAMES))
+    return EXPR_NAMES
+
+
 # Slider ranges without a training distribution. Expression coefficients are in units of
 # the blendshape basis (FLAME's are roughly unit variance); poses in radians. Chosen well
 # beyond what faces normally do so extrapolation can be explored.

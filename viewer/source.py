@@ -26,6 +26,7 @@ from imavatar.morphable import lbs as L
 
 from .camera import ViewCamera
 from .distribution import ParameterDistribution
+from .params import EXPR_NAMES, expression_labels
 
 
 @dataclass
@@ -84,6 +85,8 @@ class AvatarSource(ABC):
     implicit_label: str | None = None
     #: a caveat about the mesh view (e.g. it cannot show expressions); None when it shows the avatar itself
     mesh_label: str | None = None
+    #: the expression sliders' labels, one per coefficient
+    expression_labels: tuple = EXPR_NAMES
 
     @abstractmethod
     def mesh(self) -> BakedMesh:
@@ -152,6 +155,7 @@ class HeadDrivenSource(AvatarSource):
     def __init__(self, name: str, mesh: BakedMesh, spec: HeadSpec, render_fn=None,
                  implicit_label: str | None = None, distribution: ParameterDistribution | None = None):
         self.name = name
+        self.expression_labels = expression_labels(spec.name)
         self.bones = MorphableHead(joint_proxy_spec(spec)).eval()
         self._mesh = mesh.validate(name)
         self._render_fn = render_fn

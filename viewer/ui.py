@@ -120,8 +120,9 @@ def draw_panel(app) -> None:
         imgui.same_line()
         if _button(app, "random", "random"):
             app.random_expression()
-        for name in EXPR_NAMES[:50 if app.show_all_expr else 10]:
-            param_slider(app, name, name)
+        shown = 50 if app.show_all_expr else 10
+        for name, label in list(zip(EXPR_NAMES, app.source.expression_labels))[:shown]:
+            param_slider(app, name, label)
 
     if imgui.collapsing_header("Pose", imgui.TreeNodeFlags_.default_open):
         for joint, axes in POSE_SLIDERS:

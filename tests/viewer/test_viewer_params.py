@@ -69,3 +69,15 @@ def test_slider_range_goes_well_beyond_training():
     assert lo == pytest.approx(1 - 8) and hi == pytest.approx(1 + 8)  # twice the training half-width
     lo, hi = slider_range("jaw_pitch", None)
     assert lo < 0 < 0.5 < hi
+
+
+def test_builtin_heads_label_their_expression_sliders():
+    from imavatar.morphable import EXPRESSION_NAMES
+    from viewer.params import EXPR_NAMES, expression_labels
+    from viewer.source import GroundTruthSource
+
+    labels = expression_labels("builtin:3")
+    assert len(labels) == 50 and labels[0] == f"expr0 {EXPRESSION_NAMES[0]}"
+    assert expression_labels("flame:generic_model.pkl") == EXPR_NAMES  # FLAME's PCA has no names
+    from imavatar.morphable.subject import resolve_subject
+    assert GroundTruthSource(resolve_subject("builtin:0")).expression_labels == labels
