@@ -4,9 +4,9 @@ Everything here is plain dataclasses so a checkpoint can store it as a dict.
 """
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, field
 
-from ..errors import ImavatarError
+from ..errors import ImavatarError, check_options
 
 
 @dataclass
@@ -63,19 +63,16 @@ class FieldsConfig:
 
     @classmethod
     def from_dict(cls, data: dict, source: str = "config") -> "FieldsConfig":
-        def build(kind, values, where):
-            known = {f.name for f in fields(kind)}
-            unknown = sorted(set(values) - known)
-            if unknown:
-                raise ImavatarError(f"{source}: unknown {where} option(s) {unknown}")
+        def build(kind, values):
+            check_options(kind, values, source)
             return kind(**values)
 
         data = dict(data)
         out = cls(
             name=str(data.pop("name", "custom")),
-            geometry=build(GeometryConfig, data.pop("geometry", {}), "geometry"),
-            deformation=build(DeformationConfig, data.pop("deformation", {}), "deformation"),
-            texture=build(TextureConfig, data.pop("texture", {}), "texture"),
+            geometry=build(GeometryConfig, data.pop("geometry", {})),
+            deformation=build(DeformationConfig, data.pop("deformation", {})),
+            texture=build(TextureConfig, data.pop("texture", {})),
         )
         if data:
             raise ImavatarError(f"{source}: unknown fields section(s) {sorted(data)}")

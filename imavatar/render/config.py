@@ -1,9 +1,9 @@
 """Tracer settings (dense reference and mesh-seeded fast path)."""
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass
 
-from ..errors import ImavatarError
+from ..errors import check_options
 
 
 @dataclass
@@ -52,10 +52,7 @@ class TracerConfig:
 
     @classmethod
     def from_dict(cls, data: dict, source: str = "tracer config") -> "TracerConfig":
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(data) - known)
-        if unknown:
-            raise ImavatarError(f"{source}: unknown tracer option(s) {unknown}, expected some of {sorted(known)}")
+        check_options(cls, data, source)
         values = dict(data)
         if "bounding_center" in values:
             values["bounding_center"] = tuple(float(c) for c in values["bounding_center"])

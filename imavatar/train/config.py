@@ -1,9 +1,9 @@
 """Training settings. Field docstrings double as the CLI help of `imavatar train`."""
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass
 
-from ..errors import ImavatarError
+from ..errors import ImavatarError, check_options
 
 
 @dataclass
@@ -66,10 +66,7 @@ class TrainConfig:
 
     @classmethod
     def from_dict(cls, data: dict) -> "TrainConfig":
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(data) - known)
-        if unknown:
-            raise ImavatarError(f"training config: unknown option(s) {unknown}")
+        check_options(cls, data, "training config")
         return cls(**data)
 
     def validate(self) -> None:

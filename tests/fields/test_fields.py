@@ -121,7 +121,7 @@ def test_presets_sizes_and_round_trip():
     assert FieldsConfig.from_dict(cpu.to_dict()) == cpu
     with pytest.raises(ImavatarError, match="unknown preset"):
         preset("huge")
-    with pytest.raises(ImavatarError, match="geometry option"):
+    with pytest.raises(ImavatarError, match="unknown GeometryConfig option"):
         FieldsConfig.from_dict({"geometry": {"width": 3}})
 
 

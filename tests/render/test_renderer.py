@@ -104,5 +104,5 @@ def test_tracer_config_round_trip_and_unknown_keys():
     data = cfg.to_dict()
     data["bounding_center"] = list(data["bounding_center"])  # as stored in JSON
     assert TracerConfig.from_dict(data) == cfg
-    with pytest.raises(ImavatarError, match="unknown tracer option"):
+    with pytest.raises(ImavatarError, match="unknown TracerConfig option"):
         TracerConfig.from_dict({"samples": 3}, "ckpt.pt")
