@@ -1,5 +1,4 @@
 import dataclasses
-import errno
 import os
 import pickle
 import random
@@ -14,6 +13,8 @@ import torch
 
 from imavatar.errors import ImavatarError
 from imavatar.train import checkpoint as ck
+
+from checkpoint_faults import fill_disk, make_folder_read_only
 
 
 @dataclasses.dataclass
@@ -79,30 +80,11 @@ def test_failed_save_keeps_previous_file(tmp_path):
     assert [p.name for p in tmp_path.iterdir()] == ["ckpt.pt"]
 
 
-def _disk_full(monkeypatch):
-    """Writes of the checkpoint go to /dev/full: the kernel answers ENOSPC, as on a full disk."""
-    real_fdopen = os.fdopen
-
-    def fdopen(fd, mode="r", *args, **kwargs):
-        os.close(fd)
-        return real_fdopen(os.open("/dev/full", os.O_WRONLY), mode, *args, **kwargs)
-
-    monkeypatch.setattr(ck.os, "fdopen", fdopen)
-
-
-def _read_only_folder(monkeypatch, path):
-    """Creating the temporary file fails as on a read-only mount (root ignores chmod, so EROFS is raised)."""
-    def mkstemp(*args, **kwargs):
-        raise OSError(errno.EROFS, os.strerror(errno.EROFS), str(path))
-
-    monkeypatch.setattr(ck.tempfile, "mkstemp", mkstemp)
-
-
 @pytest.mark.parametrize("fault", ["disk_full", "read_only"])
 def test_unwritable_output_gives_one_clear_line_and_keeps_the_previous_checkpoint(fault, tmp_path, monkeypatch):
     path = ck.save_checkpoint(tmp_path / "ckpt.pt", {"step": 1, "w": torch.arange(1000.0)})
     before = path.read_bytes()
-    _disk_full(monkeypatch) if fault == "disk_full" else _read_only_folder(monkeypatch, tmp_path)
+    fill_disk(monkeypatch) if fault == "disk_full" else make_folder_read_only(monkeypatch, tmp_path)
     with pytest.raises(ImavatarError) as info:
         ck.save_checkpoint(path, {"step": 2, "w": torch.zeros(1000)})
     msg = str(info.value)

@@ -1,5 +1,4 @@
 """Training really trains (tiny), resumes exactly, and fails clearly on bad input."""
-import os
 import subprocess
 import sys
 
@@ -11,6 +10,8 @@ from imavatar.errors import ImavatarError
 from imavatar.train.config import TrainConfig
 from imavatar.train.model_io import load_trained_avatar
 from imavatar.train.trainer import Trainer
+
+from checkpoint_faults import fill_disk
 
 
 def tiny_config(**kw) -> TrainConfig:
@@ -104,20 +105,13 @@ def test_bad_inputs_give_clear_errors(tiny_dataset, tmp_path):
 def test_full_disk_during_training_stops_with_one_line_and_keeps_the_checkpoint(tiny_dataset, tmp_path, monkeypatch,
                                                                                  capsys):
     from imavatar.cli import main
-    from imavatar.train import checkpoint as ck
 
     run = tmp_path / "run"
     argv = ["train", "--data", str(tiny_dataset), "--out", str(run), "--iters", "2", "--resolution", "32", "--rays", "128",
             "--quiet"]
     assert main(argv) == 0
     before = (run / "ckpt.pt").read_bytes()
-    real_fdopen = os.fdopen
-
-    def fdopen(fd, mode="r", *args, **kwargs):  # every checkpoint write hits ENOSPC
-        os.close(fd)
-        return real_fdopen(os.open("/dev/full", os.O_WRONLY), mode, *args, **kwargs)
-
-    monkeypatch.setattr(ck.os, "fdopen", fdopen)
+    fill_disk(monkeypatch)  # every checkpoint write hits ENOSPC
     assert main(["train", "--data", str(tiny_dataset), "--out", str(run), "--iters", "4", "--resume", "--quiet"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "No space left on device" in err[0] and "unchanged" in err[0]
