@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from imavatar.errors import ImavatarError
-from imavatar.morphable import JOINT_NAMES, N_EXPR, N_POSE
+from imavatar.morphable import EXPRESSION_NAMES, JOINT_NAMES, N_EXPR, N_POSE
 from imavatar.morphable.params import parse_float
 
 AXES = ("pitch", "yaw", "roll")  # x, y, z
@@ -33,7 +33,6 @@ def expression_labels(head_name: str) -> tuple[str, ...]:
     """Slider labels of the 50 coefficients: the built-in heads' components have names
     ('expr0 smile'); FLAME's are unnamed PCA directions ('expr0')."""
     if head_name.startswith("builtin:"):
-        from imavatar.morphable import EXPRESSION_NAMES
         return tuple(f"{n} {label}" for n, label in zip(EXPR_NAMES, EXPRESSION_NAMES))
     return EXPR_NAMES
 
