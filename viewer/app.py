@@ -23,6 +23,8 @@ def _size(text: str) -> tuple[int, int]:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from imavatar.commands._options import add_trust_option
+
     from .renderer import IMPLICIT_CHANNELS, VIEWS
 
     p = argparse.ArgumentParser(prog="imavatar-view", description=DESCRIPTION,
@@ -48,6 +50,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="checkpoints: marching-cubes grid of the viewer's mesh (default 64; 128 is finer and slower)")
     p.add_argument("--implicit-channel", choices=IMPLICIT_CHANNELS, default="rgb", help="implicit view shows rgb or normals")
     p.add_argument("--out-dir", default=".", help="window: folder for screenshots, recordings and exported meshes")
+    add_trust_option(p)
     p.add_argument("--status-file", help=argparse.SUPPRESS)  # window: JSON of widget values and rects (tests)
     return p
 
@@ -82,7 +85,7 @@ def run(args) -> int:
     limit_torch_threads()
     sets = parse_sets(args.set)  # before loading anything: a typo fails fast
     camera = parse_camera(args.camera)
-    source = open_source(args.src, args.flame, args.mesh_res)
+    source = open_source(args.src, args.flame, args.mesh_res, trust=args.trust_checkpoint)
     try:
         camera.focal = framing_focal(source.mesh().vertices)
         base = apply_sets(AvatarState(), sets)

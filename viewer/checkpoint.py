@@ -29,7 +29,8 @@ MESH_RESOLUTION = 64  # marching-cubes grid of the viewer's mesh (--mesh-res); 1
 class CheckpointSource(HeadDrivenSource):
     """A trained IMAvatar: baked canonical mesh for the mesh view, the tracer for the implicit view."""
 
-    def __init__(self, trained, path: Path, mesh_resolution: int = MESH_RESOLUTION, device: str = "cpu"):
+    def __init__(self, trained, path: Path, mesh_resolution: int = MESH_RESOLUTION, device: str = "cpu",
+                 trust: bool = False):
         from imavatar.extract.avatar_mesh import bake_mesh, canonical_mesh
 
         from .render_worker import RenderProcess
@@ -51,7 +52,7 @@ class CheckpointSource(HeadDrivenSource):
             dist = ParameterDistribution(trained.train_expression, trained.train_pose)
         self.path = Path(path)
         self.step = trained.step
-        self._worker = RenderProcess(path, device)
+        self._worker = RenderProcess(path, device, trust=trust)
         # methods without per-vertex deformation say what their mesh view shows instead
         self.mesh_label = getattr(avatar, "mesh_view_note", None)
         super().__init__(f"{path} (step {trained.step})", mesh, avatar.head.spec, self._render,
@@ -68,7 +69,7 @@ class CheckpointSource(HeadDrivenSource):
         self._worker.close()
 
 
-def load_checkpoint_source(path, mesh_resolution: int = MESH_RESOLUTION) -> CheckpointSource:
+def load_checkpoint_source(path, mesh_resolution: int = MESH_RESOLUTION, trust: bool = False) -> CheckpointSource:
     from imavatar.train.model_io import load_trained_avatar
 
     path = Path(path)
@@ -77,4 +78,4 @@ def load_checkpoint_source(path, mesh_resolution: int = MESH_RESOLUTION) -> Chec
                             "or a checkpoint written by `imavatar train`)")
     if path.is_dir():
         raise ImavatarError(f"{path}: is a folder; expected a checkpoint file (e.g. {path / 'ckpt.pt'})")
-    return CheckpointSource(load_trained_avatar(path), path, mesh_resolution)
+    return CheckpointSource(load_trained_avatar(path, trust=trust), path, mesh_resolution, trust=trust)

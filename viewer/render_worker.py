@@ -24,7 +24,7 @@ from imavatar.errors import ImavatarError
 BAND_ROWS = 16  # rows per request: the cancel granularity
 
 
-def _serve(conn, path: str, device: str) -> None:  # runs in the child
+def _serve(conn, path: str, device: str, trust: bool = False) -> None:  # runs in the child
     os.environ.pop("DISPLAY", None)
     os.environ.pop("WAYLAND_DISPLAY", None)
     try:
@@ -34,7 +34,7 @@ def _serve(conn, path: str, device: str) -> None:  # runs in the child
         from imavatar.train.model_io import load_trained_avatar, make_renderer
 
         torch.set_num_threads(max(1, (os.cpu_count() or 2) - 1))  # leave a core to the window
-        trained = load_trained_avatar(path, device)
+        trained = load_trained_avatar(path, device, trust=trust)
         avatar = trained.avatar
         renderers: dict = {}
         coarse = {"mesh": trained.coarse_mesh}
@@ -76,8 +76,8 @@ def _serve(conn, path: str, device: str) -> None:  # runs in the child
 class RenderProcess:
     """A child process that renders bands of implicit images of one checkpoint."""
 
-    def __init__(self, path, device: str = "cpu", start_timeout: float = 300.0):
-        self.path, self.device, self.start_timeout = str(path), device, start_timeout
+    def __init__(self, path, device: str = "cpu", start_timeout: float = 300.0, trust: bool = False):
+        self.path, self.device, self.start_timeout, self.trust = str(path), device, start_timeout, trust
         self._lock = threading.Lock()  # one request at a time (the progressive worker is single-threaded anyway)
         self._proc = None
         self._conn = None
@@ -87,7 +87,7 @@ class RenderProcess:
             return
         ctx = mp.get_context("spawn")  # a fresh interpreter: no inherited GL state
         parent, child = ctx.Pipe()
-        self._proc = ctx.Process(target=_serve, args=(child, self.path, self.device), daemon=True,
+        self._proc = ctx.Process(target=_serve, args=(child, self.path, self.device, self.trust), daemon=True,
                                  name="imavatar-implicit")
         self._proc.start()
         child.close()

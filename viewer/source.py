@@ -212,12 +212,14 @@ class GroundTruthSource(HeadDrivenSource):
         return ImplicitImage(out["rgb"].astype(np.float32), out["normal"].astype(np.float32), out["mask"])
 
 
-def open_source(src: str | None, flame: str | None = None, mesh_resolution: int | None = None) -> AvatarSource:
+def open_source(src: str | None, flame: str | None = None, mesh_resolution: int | None = None,
+                trust: bool = False) -> AvatarSource:
     """SRC of the command line -> a source.
 
     builtin:K, a FLAME .pkl/.npz or a HeadSpec .npz (or --flame PATH) -> GroundTruthSource;
     anything else is a checkpoint path (viewer/checkpoint.py), whose canonical mesh is
-    extracted at `mesh_resolution` (default checkpoint.MESH_RESOLUTION).
+    extracted at `mesh_resolution` (default checkpoint.MESH_RESOLUTION); `trust` opens
+    checkpoints that need the full unpickler (--trust-checkpoint).
     """
     from imavatar.morphable.subject import resolve_subject
 
@@ -228,4 +230,4 @@ def open_source(src: str | None, flame: str | None = None, mesh_resolution: int 
     src = src or "builtin:0"
     if src.startswith("builtin") or Path(src).suffix in (".pkl", ".npz"):
         return GroundTruthSource(resolve_subject(src), name=src)
-    return load_checkpoint_source(src, mesh_resolution or MESH_RESOLUTION)
+    return load_checkpoint_source(src, mesh_resolution or MESH_RESOLUTION, trust=trust)

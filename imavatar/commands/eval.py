@@ -1,19 +1,24 @@
 """imavatar eval: metrics of a trained avatar on a dataset split."""
 from __future__ import annotations
 
-HELP = "evaluate a checkpoint on a dataset split (L1/PSNR/SSIM/LPIPS, normals, keypoints, chamfer)"
+from ._options import add_trust_option
+
+HELP = "evaluate a checkpoint (or the head itself) on a dataset split (L1/PSNR/SSIM/LPIPS, normals, keypoints, chamfer)"
 
 
 def add_arguments(parser) -> None:
-    parser.add_argument("checkpoint", help="RUN/ckpt.pt")
+    parser.add_argument("checkpoint", help="RUN/ckpt.pt, or a head (builtin:K, a FLAME .pkl/.npz): the "
+                                           "template-only floor, the head posed with the data's parameters")
     parser.add_argument("--data", required=True, help="dataset folder")
     parser.add_argument("--split", default="test", help="sequence folder to evaluate (default test)")
     parser.add_argument("--out", required=True, help="metrics JSON path (a markdown table is written beside it)")
-    parser.add_argument("--res", type=int, help="render resolution (default: the training resolution)")
+    parser.add_argument("--res", type=int, help="render resolution (default: the training resolution; "
+                                                "for a head, the data's)")
     parser.add_argument("--tracer", default="fast", choices=["fast", "dense"])
     parser.add_argument("--max-frames", type=int, help="evaluate at most this many frames (evenly spaced)")
     parser.add_argument("--images", help="also write pred | normals | GT PNGs into this folder")
     parser.add_argument("--device", default="auto")
+    add_trust_option(parser)
     parser.add_argument("--quiet", action="store_true")
 
 
@@ -30,17 +35,39 @@ def metrics_markdown(metrics: dict, title: str) -> str:
     return "\n".join(text)
 
 
-def run(args) -> int:
-    from pathlib import Path
+def is_head(name: str) -> bool:
+    """A head spec (builtin:K, FLAME .pkl, head .npz) rather than a checkpoint."""
+    return name.startswith("builtin") or name.endswith((".pkl", ".npz"))
 
+
+def evaluate_head(args) -> dict:
+    from imavatar.eval.template import evaluate_template
+    from imavatar.morphable.subject import resolve_subject
+
+    return evaluate_template(resolve_subject(args.checkpoint), args.data, args.split, args.res,
+                             max_frames=args.max_frames, image_dir=args.images, progress=not args.quiet)
+
+
+def run(args) -> int:
     from imavatar.eval.evaluate import evaluate
-    from imavatar.eval.report import format_value, write_markdown, write_metrics_json
     from imavatar.train.model_io import load_trained_avatar, resolve_device
 
-    trained = load_trained_avatar(args.checkpoint, resolve_device(args.device))
+    if is_head(args.checkpoint):
+        return report(args, evaluate_head(args))
+
+    trained = load_trained_avatar(args.checkpoint, trust=args.trust_checkpoint, device=resolve_device(args.device))
     res = args.res or int(trained.config["resolution"])
     metrics = evaluate(trained, args.data, args.split, res, args.tracer, max_frames=args.max_frames,
                        image_dir=args.images, progress=not args.quiet)
+    return report(args, metrics)
+
+
+def report(args, metrics: dict) -> int:
+    """Write the metrics JSON and markdown, print the headline numbers."""
+    from pathlib import Path
+
+    from imavatar.eval.report import format_value, write_markdown, write_metrics_json
+
     out = Path(args.out)
     write_metrics_json(out, metrics)
     write_markdown(out.with_suffix(".md"), metrics_markdown(metrics, f"{args.checkpoint} on {args.data}/{args.split}"))

@@ -1,6 +1,8 @@
 """imavatar export: an animatable glTF (skeleton, expression morph targets, pose correctives)."""
 from __future__ import annotations
 
+from ._options import add_trust_option
+
 HELP = "export the avatar as an animatable glTF (.glb): skeleton, expression morph targets, colours"
 
 
@@ -18,6 +20,7 @@ def add_arguments(parser) -> None:
     parser.add_argument("--animation", metavar="FLAME_PARAMS", help="flame_params.json (or its folder): "
                         "adds keyframed morph weights and joint rotations at 25 fps")
     parser.add_argument("--device", default="auto")
+    add_trust_option(parser)
 
 
 def run(args) -> int:
@@ -25,7 +28,7 @@ def run(args) -> int:
 
     opts = ExportOptions(res=args.res, expressions=args.expressions, texture=args.texture,
                          texture_size=args.texture_size, correctives=args.pose_correctives,
-                         decimate=args.decimate, animation=args.animation,
+                         decimate=args.decimate, animation=args.animation, trust=args.trust_checkpoint,
                          device="cpu" if args.source.startswith("builtin") else args.device)
     r = export_avatar(args.source, args.out, opts)
     print(f"wrote {r.glb} ({r.vertices} vertices, {r.faces} faces, {r.targets} morph targets; "

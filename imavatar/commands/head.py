@@ -50,4 +50,6 @@ def run(args: argparse.Namespace) -> int:
     except OSError as err:
         raise ImavatarError(f"--out {out}: cannot write ({err.strerror or err})") from None
     print(f"wrote {out} ({spec.name}: {len(verts)} vertices, {len(spec.faces)} faces)")
+    if not spec.has_landmarks:
+        print(f"note: {spec.missing_landmarks('keypoint metrics and preprocessing')}")
     return 0

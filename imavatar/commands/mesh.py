@@ -1,6 +1,8 @@
 """imavatar mesh: the avatar's mesh for any expression and pose."""
 from __future__ import annotations
 
+from ._options import add_trust_option
+
 HELP = "extract the avatar's mesh (marching cubes) and pose it with the learned deformation"
 
 
@@ -16,6 +18,7 @@ def add_arguments(parser) -> None:
     parser.add_argument("--canonical", action="store_true", help="the canonical mesh (zero expression, jaw 0.2 rad)")
     parser.add_argument("--res", type=int, default=256, help="marching-cubes grid resolution")
     parser.add_argument("--device", default="auto")
+    add_trust_option(parser)
 
 
 def run(args) -> int:
@@ -28,7 +31,7 @@ def run(args) -> int:
     from imavatar.morphable.params import parse_expression, parse_pose
     from imavatar.train.model_io import load_trained_avatar, resolve_device
 
-    trained = load_trained_avatar(args.checkpoint, resolve_device(args.device))
+    trained = load_trained_avatar(args.checkpoint, trust=args.trust_checkpoint, device=resolve_device(args.device))
     avatar = trained.avatar
     # surface avatars: one canonical mesh, deformed; volumetric ones: a level set per condition
     geometry = AvatarGeometry(avatar, args.res, progress=True)

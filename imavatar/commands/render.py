@@ -1,6 +1,8 @@
 """imavatar render: implicit renders of an avatar driven by a parameter sequence."""
 from __future__ import annotations
 
+from ._options import add_trust_option
+
 HELP = "render RGB and normal images for a sequence of expression/pose parameters (any subject's json)"
 
 
@@ -18,6 +20,7 @@ def add_arguments(parser) -> None:
                         help="sphere tracer of surface avatars (volumetric ones use their own renderer)")
     parser.add_argument("--max-frames", type=int)
     parser.add_argument("--device", default="auto")
+    add_trust_option(parser)
 
 
 def run(args) -> int:
@@ -36,7 +39,7 @@ def run(args) -> int:
     from imavatar.train.validation import normals_to_rgb, to_uint8
 
     device = resolve_device(args.device)
-    trained = load_trained_avatar(args.checkpoint, device)
+    trained = load_trained_avatar(args.checkpoint, trust=args.trust_checkpoint, device=device)
     avatar = trained.avatar
     res = args.res or int(trained.config["resolution"])
     sp = open_split(args.data, args.split)

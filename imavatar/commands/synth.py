@@ -17,6 +17,9 @@ def add_arguments(parser) -> None:
     parser.add_argument("--supersample", type=int, default=3, help="odd number of samples per pixel side")
     parser.add_argument("--train-expr-norm", type=float, default=None,
                         help="largest expression norm in training (test: 2-4x this)")
+    parser.add_argument("--detail", default="full", choices=["full", "none"],
+                        help="full: the subject has identity, skin relief and hair the head lacks (the data still "
+                             "names the head as its subject); none: render the head itself (default full)")
     parser.add_argument("--overwrite", action="store_true", help="replace an earlier synthetic output")
     parser.add_argument("--quiet", action="store_true", help="no progress bars")
 
@@ -29,9 +32,11 @@ def run(args) -> int:
     spec = resolve_subject(args.subject, args.flame)
     motion = MotionConfig() if args.train_expr_norm is None else MotionConfig(train_expr_norm=args.train_expr_norm)
     cfg = SynthConfig(resolution=args.res, train_frames=args.train_frames, test_frames=args.test_frames,
-                      seed=args.seed, supersample=args.supersample, motion=motion)
+                      seed=args.seed, supersample=args.supersample, motion=motion,
+                      detail=args.detail)
     summary = generate(args.out, spec, cfg, overwrite=args.overwrite, progress=not args.quiet)
-    print(f"subject {summary['subject']}, {args.res}x{args.res} px, {summary['seconds']:.1f} s")
+    print(f"subject {summary['subject']} (detail {summary['detail']}), {args.res}x{args.res} px, "
+          f"{summary['seconds']:.1f} s")
     for name, s in summary["splits"].items():
         print(f"  {name:5s} {s['frames']:5d} frames  -> {s['path']}")
         print(f"        expression norm {s['expression_norm'][0]:.2f}..{s['expression_norm'][1]:.2f}  "

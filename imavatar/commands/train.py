@@ -4,6 +4,8 @@ from __future__ import annotations
 import argparse
 from dataclasses import fields
 
+from ._options import add_trust_option
+
 HELP = "train an implicit morphable avatar on a dataset (DIR/train)"
 
 
@@ -57,6 +59,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-flame-loss", action="store_true", help="train without the FLAME loss ('Ours-')")
     parser.add_argument("--device", default="auto", help="auto, cpu or cuda[:N]")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_trust_option(parser)
     add_config_arguments(parser)
 
 
@@ -71,7 +74,8 @@ def run(args) -> int:
     if args.no_flame_loss:
         cfg.flame_weight = 0.0
     trainer = Trainer(args.data, args.out, cfg, subject=args.subject, flame=args.flame,
-                      device=resolve_device(args.device), resume=args.resume, progress=not args.quiet)
+                      device=resolve_device(args.device), resume=args.resume, progress=not args.quiet,
+                      trust_checkpoint=args.trust_checkpoint)
     try:
         scalars = trainer.run(iters=args.iters, minutes=args.minutes)
     except KeyboardInterrupt:

@@ -6,6 +6,12 @@
 Each is a sequence in the authors' format (format.py) with GT normal/<k>.png and
 depth/<k>.npy, and per frame the extra keys expression_norm, jaw_magnitude and
 neck_magnitude. The same seed gives the same bytes on the same machine.
+
+With detail "full" the rendered subject is the head plus identity, skin relief and hair
+(morphable/detail.py), and every GT (images, normals, depth, meshes, keypoints) is of that
+subject; the sequences still name the base head as their subject, as a tracker's output
+would, so training starts from a template that lacks the detail. Detail "none" renders the
+head itself, exactly as before detail existed.
 """
 from __future__ import annotations
 
@@ -17,6 +23,7 @@ import numpy as np
 import torch
 
 from ..errors import ImavatarError
+from ..morphable.detail import DETAIL_LEVELS, DetailedHead, subject_seed
 from ..morphable.head import MorphableHead
 from ..morphable.spec import HeadSpec
 from . import images as io
@@ -39,6 +46,7 @@ class SynthConfig:
     fill: float = 0.75  # fraction of the frame the rest-pose head (+ neck) spans
     bbox_margin: float = 0.1  # bbox = keypoint box grown by this fraction per side
     chunk: int = 32  # frames posed per batch
+    detail: str = "none"  # "full": render a subject with detail the head lacks (the CLI's default)
     motion: MotionConfig = field(default_factory=MotionConfig)
 
 
@@ -65,7 +73,7 @@ def _write_ply(path: Path, vertices: np.ndarray, faces: np.ndarray) -> None:
     path.write_bytes(mesh.export(file_type="ply", encoding="binary"))
 
 
-def render_sequence(seq_dir: Path, head: MorphableHead, expression: np.ndarray, pose: np.ndarray,
+def render_sequence(seq_dir: Path, head: MorphableHead | DetailedHead, expression: np.ndarray, pose: np.ndarray,
                     intrinsics: np.ndarray, rasterizer: MeshRasterizer, cfg: SynthConfig, meta: dict,
                     write_meshes: bool, progress: bool = True) -> Sequence:
     """Pose, render and write every frame of one sequence; -> the written Sequence."""
@@ -120,25 +128,34 @@ def generate(out_dir: str | Path, spec: HeadSpec, cfg: SynthConfig | None = None
     if cfg.train_frames < 1 or cfg.test_frames < 1:
         raise ImavatarError(f"synth: need at least one train and one test frame, got "
                             f"{cfg.train_frames} and {cfg.test_frames}")
+    if cfg.detail not in DETAIL_LEVELS:
+        raise ImavatarError(f"synth: --detail must be one of {', '.join(DETAIL_LEVELS)}, got '{cfg.detail}'")
+    if not spec.has_landmarks:  # every frame records the subject's 68 keypoints
+        raise ImavatarError(f"synth: {spec.missing_landmarks('a dataset (its keypoints)')}")
     t0 = time.perf_counter()
     out = Path(out_dir)
     head = MorphableHead(spec).float()
     with torch.no_grad():
         rest = head(*head.zeros(1)).vertices[0].numpy()
-    intrinsics = synthetic_intrinsics(rest, cfg.fill)
+    intrinsics = synthetic_intrinsics(rest, cfg.fill)  # framed on the base head: full and none share cameras
+    subject, detail_meta = head, {}
+    if cfg.detail == "full":
+        seed = subject_seed(spec.name)
+        subject = DetailedHead(spec, seed=seed).float()
+        detail_meta = {"detail": {"level": "full", "seed": seed}}
     motions = {
         "train": train_trajectory(cfg.train_frames, np.random.default_rng([cfg.seed, 0]), cfg.motion),
         "test": extrapolation_trajectory(cfg.test_frames, np.random.default_rng([cfg.seed, 1]), cfg.motion),
     }
-    summary: dict = {"out": str(out), "subject": spec.name, "splits": {}}
+    summary: dict = {"out": str(out), "subject": spec.name, "detail": cfg.detail, "splits": {}}
     for name in motions:  # refuse before writing anything
         _prepare_dir(out / name, overwrite)
     with MeshRasterizer(cfg.resolution, supersample=cfg.supersample) as rasterizer:
         for name, (expr, pose) in motions.items():
             seq_dir = out / name
             meta = {"split": name, "subject": spec.name, "seed": cfg.seed, "resolution": cfg.resolution,
-                    "supersample": cfg.supersample, "motion": cfg.motion.to_json()}
-            render_sequence(seq_dir, head, expr, pose, intrinsics, rasterizer, cfg, meta,
+                    "supersample": cfg.supersample, "motion": cfg.motion.to_json(), **detail_meta}
+            render_sequence(seq_dir, subject, expr, pose, intrinsics, rasterizer, cfg, meta,
                             write_meshes=name == "test", progress=progress)
             mags = magnitudes(expr, pose)
             summary["splits"][name] = {"path": str(seq_dir), "frames": len(expr),

@@ -7,10 +7,14 @@ head's canonical landmarks carried through the learned deformation, projected), 
 where GT meshes exist, chamfer distance of the posed extracted mesh (the frame's own level set
 for avatars whose geometry is extracted per condition). Avatars without a correspondence to the
 template's landmarks (a `keypoint_note` saying why) get no keypoint error.
+Any model that gives a FramePrediction per frame is scored by the same code (template.py:
+the morphable head itself, the floor an avatar must beat).
 """
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 import torch
@@ -39,16 +43,87 @@ def _image_metrics(pred: np.ndarray, gt: np.ndarray, region: np.ndarray, where: 
             "ssim": im.ssim(pred, gt, region, context=where), "lpips": im.lpips_or_none(pred, gt, region)}
 
 
+def keypoint_note(avatar) -> str | None:
+    """Why an avatar gets no keypoint error (a method without landmark correspondence, a head
+    without a landmark embedding), or None when it gets one."""
+    note = getattr(avatar, "keypoint_note", None)
+    if note is None and not avatar.head.spec.has_landmarks:
+        note = avatar.head.spec.missing_landmarks("the keypoint error")
+    return note
+
+
 @torch.no_grad()
 def avatar_keypoints(avatar, cond, world_mat: torch.Tensor, K: torch.Tensor) -> torch.Tensor | None:
     """The head's 68 canonical landmarks moved by the learned deformation and projected: [68, 2] pixels;
     None for avatars without such a correspondence (see their keypoint_note)."""
-    if getattr(avatar, "keypoint_note", None) is not None:
+    if keypoint_note(avatar) is not None:
         return None
     head = avatar.head
     lmk_c = head.landmarks(head.canonical_mesh()[None])  # [1, 68, 3]
     lmk_d = avatar.deformer.forward_map(lmk_c.to(avatar.dtype), cond)
     return project(lmk_d, world_mat[None].to(lmk_d), K[None].to(lmk_d))[0]
+
+
+@dataclass
+class FramePrediction:
+    """What a model shows of one frame; every evaluated model (avatar, template) gives one."""
+
+    rgb: np.ndarray  # [H, W, 3] float in [0, 1]
+    normal: np.ndarray  # [H, W, 3] unit deformed-space normals, camera frame
+    mask: np.ndarray  # [H, W] bool, where the model has a surface
+    keypoints: np.ndarray | None  # [68, 2] pixels; None when the model has no landmark correspondence
+    mesh: Callable[[], tuple[np.ndarray, np.ndarray]] | None = None  # -> posed (verts [V, 3], faces [F, 3])
+
+
+def open_eval_split(data_dir: str | Path, split: str, resolution: int | None, max_frames: int | None,
+                    progress: bool) -> tuple:
+    """The split (every frame, or at most max_frames evenly spaced) and its dataset."""
+    sp = open_split(data_dir, split)
+    if max_frames is not None and len(sp.items) > max_frames:
+        step = int(np.ceil(len(sp.items) / max_frames))
+        sp.items = sp.items[::step]
+    ds = FrameDataset(sp, resolution=resolution, cache=False, progress=progress)  # one pass: nothing to cache
+    return sp, ds
+
+
+def frame_metrics(pred: FramePrediction, item: dict, where: str, mesh_path: Path | None) -> dict:
+    """Every per-frame metric of one prediction against the frame's ground truth."""
+    H, W = item["mask"].shape
+    gt = item["image"].numpy()
+    kp_px = keypoints_to_pixels(item["keypoints"][:68], H, W).numpy()
+    face = face_interior_mask(kp_px, H, W, context=where)
+    row = {f"face_{k}": v for k, v in _image_metrics(pred.rgb, gt, face, where).items()}
+    row.update({f"mask_{k}": v for k, v in _image_metrics(pred.rgb, gt, item["mask"].numpy(), where).items()})
+    if "normal" in item:
+        region = face & item["normal_mask"].numpy() & pred.mask
+        row["normal_error_deg"] = (normal_angular_error_deg(pred.normal, item["normal"].numpy(), region,
+                                                            context=where) if region.any() else None)
+    row["keypoint_error_px"] = (None if pred.keypoints is None else
+                                keypoint_error_px(pred.keypoints, kp_px, context=where))
+    if pred.mesh is not None and mesh_path is not None and mesh_path.is_file():
+        gt_mesh = trimesh.load(mesh_path, process=False)
+        verts, faces = pred.mesh()
+        geo = compare_meshes(verts, faces, gt_mesh.vertices, gt_mesh.faces, n_samples=20000, context=where)
+        row["chamfer"], row["normal_consistency"] = geo["chamfer"], geo["normal_consistency"]
+    return row
+
+
+def evaluate_predictions(predict: Callable[[dict], FramePrediction], sp, ds, split: str = "test",
+                         image_dir: str | Path | None = None, progress: bool = True, n_bins: int = 5,
+                         keypoint_note: str | None = None) -> dict:
+    """Run `predict(item)` on every frame of the split, score it, summarise (see summarize)."""
+    per_frame = []
+    for i in tqdm(range(len(ds)), desc=f"eval {split}", disable=not progress):
+        item = ds[i]
+        seq, f = sp.frame(i)
+        where = seq.where(f)
+        pred = predict(item)
+        row = {"index": i, "frame": where}
+        row.update(frame_metrics(pred, item, where, seq.extra_path(f, "mesh", ".ply")))
+        per_frame.append(row)
+        if image_dir is not None:
+            _save_pair(Path(image_dir) / f"{i:05d}.png", pred, item["image"].numpy())
+    return summarize(per_frame, sp, ds, n_bins, keypoint_note=keypoint_note)
 
 
 def evaluate(trained, data_dir: str | Path, split: str = "test", resolution: int | None = None,
@@ -57,48 +132,27 @@ def evaluate(trained, data_dir: str | Path, split: str = "test", resolution: int
     """-> {face, mask, normal_error_deg, keypoint_error_px, chamfer, frames, per_frame, bins}"""
     avatar = trained.avatar
     dev = avatar.device
-    sp = open_split(data_dir, split)
-    if max_frames is not None and len(sp.items) > max_frames:
-        step = int(np.ceil(len(sp.items) / max_frames))
-        sp.items = sp.items[::step]
-    ds = FrameDataset(sp, resolution=resolution, cache=False, progress=progress)  # one pass: nothing to cache
+    sp, ds = open_eval_split(data_dir, split, resolution, max_frames, progress)
     renderer = make_renderer(avatar, method, trained.tracer)
     has_meshes = any(seq.has_folder("mesh") for seq in sp.sequences)
     geometry = AvatarGeometry(avatar, mesh_resolution) if has_meshes else None
-    per_frame = []
-    for i in tqdm(range(len(ds)), desc=f"eval {split}", disable=not progress):
-        item = ds[i]
-        seq, f = sp.frame(i)
-        where = seq.where(f)
+
+    def predict(item: dict) -> FramePrediction:
         H, W = item["mask"].shape
         expr, pose = item["expression"][None].to(dev), item["pose"][None].to(dev)
         cond = avatar.condition(expr, pose)
         out = render_image(avatar, cond, item["world_mat"], item["K"], H, W, renderer=renderer)
-        pred = out["rgb"].clamp(0, 1).cpu().numpy()
-        gt = item["image"].numpy()
-        kp_px = keypoints_to_pixels(item["keypoints"][:68], H, W)
-        face = face_interior_mask(kp_px.numpy(), H, W, context=where)
-        row = {"index": i, "frame": where}
-        row.update({f"face_{k}": v for k, v in _image_metrics(pred, gt, face, where).items()})
-        row.update({f"mask_{k}": v for k, v in _image_metrics(pred, gt, item["mask"].numpy(), where).items()})
-        if "normal" in item:
-            region = face & item["normal_mask"].numpy() & out["mask"].cpu().numpy()
-            row["normal_error_deg"] = (normal_angular_error_deg(out["normal"].cpu().numpy(), item["normal"].numpy(),
-                                                                region, context=where) if region.any() else None)
-        pred_kp = avatar_keypoints(avatar, cond, item["world_mat"].to(dev), item["K"].to(dev))
-        row["keypoint_error_px"] = (None if pred_kp is None else
-                                    keypoint_error_px(pred_kp.cpu().numpy(), kp_px.numpy(), context=where))
-        mesh_path = seq.extra_path(f, "mesh", ".ply")
-        if geometry is not None and mesh_path.is_file():
-            gt_mesh = trimesh.load(mesh_path, process=False)
+        kp = avatar_keypoints(avatar, cond, item["world_mat"].to(dev), item["K"].to(dev))
+
+        def mesh() -> tuple[np.ndarray, np.ndarray]:
             posed = geometry.posed(cond)
-            geo = compare_meshes(posed.vertices, posed.faces, gt_mesh.vertices, gt_mesh.faces, n_samples=20000,
-                                 context=where)
-            row["chamfer"], row["normal_consistency"] = geo["chamfer"], geo["normal_consistency"]
-        per_frame.append(row)
-        if image_dir is not None:
-            _save_pair(Path(image_dir) / f"{i:05d}.png", pred, gt, out)
-    return summarize(per_frame, sp, ds, n_bins, keypoint_note=getattr(avatar, "keypoint_note", None))
+            return posed.vertices, posed.faces
+
+        return FramePrediction(rgb=out["rgb"].clamp(0, 1).cpu().numpy(), normal=out["normal"].cpu().numpy(),
+                               mask=out["mask"].cpu().numpy(), keypoints=None if kp is None else kp.cpu().numpy(),
+                               mesh=mesh if geometry is not None else None)
+
+    return evaluate_predictions(predict, sp, ds, split, image_dir, progress, n_bins, keypoint_note=keypoint_note(avatar))
 
 
 def summarize(per_frame: list[dict], sp, ds, n_bins: int = 5, keypoint_note: str | None = None) -> dict:
@@ -127,8 +181,8 @@ def summarize(per_frame: list[dict], sp, ds, n_bins: int = 5, keypoint_note: str
     }
 
 
-def _save_pair(path: Path, pred: np.ndarray, gt: np.ndarray, out: dict) -> None:
-    normal = torch.where(out["mask"][..., None], out["normal"] * 0.5 + 0.5, torch.ones_like(out["normal"]))
-    row = np.concatenate([pred, normal.clamp(0, 1).cpu().numpy(), gt], 1)
+def _save_pair(path: Path, pred: FramePrediction, gt: np.ndarray) -> None:
+    normal = np.where(pred.mask[..., None], pred.normal * 0.5 + 0.5, 1.0)
+    row = np.concatenate([pred.rgb, np.clip(normal, 0, 1), gt], 1)
     path.parent.mkdir(parents=True, exist_ok=True)
     Image.fromarray((row * 255).round().astype(np.uint8)).save(path)

@@ -27,6 +27,7 @@ class ExportOptions:
     animation: str | None = None  # flame_params.json (or its folder)
     device: str = "cpu"
     progress: bool = True
+    trust: bool = False  # open checkpoints that need the full unpickler (--trust-checkpoint)
 
     def check(self) -> None:
         if not 0 <= self.expressions <= N_EXPR:
@@ -84,7 +85,7 @@ def checkpoint_source(src: str, opts: ExportOptions):
     from ..extract.avatar_mesh import bake_mesh, canonical_mesh
     from ..train.model_io import load_trained_avatar, resolve_device
 
-    trained = load_trained_avatar(src, resolve_device(opts.device))
+    trained = load_trained_avatar(src, resolve_device(opts.device), trust=opts.trust)
     avatar = trained.avatar
     if getattr(avatar, "per_condition_geometry", False):
         raise ImavatarError(f"{src}: a {trained.method} avatar's expressions live in a conditioned field, which "

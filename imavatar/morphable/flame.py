@@ -1,96 +1,35 @@
 """Reader for a user's own FLAME model (generic_model.pkl of FLAME 2020/2023, or a converted .npz).
 
 FLAME ships as a Python-2 pickle whose arrays are partly chumpy objects and a
-scipy sparse matrix. We never import chumpy or run pickled code: a restricted
-unpickler resolves only numpy's array reconstruction and maps chumpy/scipy
-classes to inert stand-ins that merely record their state; anything else is refused.
+scipy sparse matrix, and DECA's 68-point landmark embedding is a pickled dict.
+Both are read with the restricted unpickler of safe_pickle.py: chumpy is never
+imported and no pickled code runs. Posing needs no landmarks; a head without an
+embedding says which files were looked for when something needs them.
 """
 from __future__ import annotations
 
-import io
-import pickle
 from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 
 from ..errors import ImavatarError
+from .safe_pickle import ChumpyStandIn, SparseStandIn, read_untrusted, restricted_load
 from .spec import N_EXPR, PARENTS, HeadSpec
 
+__all__ = ["load_flame", "load_flame_shape_space", "load_landmark_embedding", "restricted_load", "with_shape"]
+
 N_SHAPE_FLAME = 300  # FLAME's shapedirs hold 300 shape then 100 expression components
-
-_NUMPY_GLOBALS = {
-    ("numpy.core.multiarray", "_reconstruct"), ("numpy._core.multiarray", "_reconstruct"),
-    ("numpy.core.multiarray", "scalar"), ("numpy._core.multiarray", "scalar"),
-    ("numpy", "ndarray"), ("numpy", "dtype"),
-    ("copy_reg", "_reconstructor"), ("copyreg", "_reconstructor"),
-    ("__builtin__", "object"), ("builtins", "object"),
-    ("_codecs", "encode"),  # protocol-2 pickles written by Python 3 encode bytes this way
-}
-
-
-class _Recorded:
-    """Stand-in for a chumpy or scipy object: keeps the pickled state, runs nothing."""
-
-    kind = "object"
-
-    def __init__(self, *args, **kwargs):
-        self.args = args
-
-    def __setstate__(self, state):
-        self.state = state
-
-
-class _ChumpyStandIn(_Recorded):
-    kind = "chumpy"
-
-
-class _SparseStandIn(_Recorded):
-    kind = "sparse"
-
-
-class RestrictedUnpickler(pickle.Unpickler):
-    """Unpickler that only knows numpy arrays and inert chumpy/scipy stand-ins."""
-
-    def find_class(self, module: str, name: str):
-        if (module, name) in _NUMPY_GLOBALS:
-            if name == "_reconstructor":
-                return _safe_reconstructor
-            return super().find_class(module, name)
-        if module.split(".")[0] == "chumpy":
-            return _ChumpyStandIn
-        if module.startswith("scipy.sparse") and name in ("csc_matrix", "csr_matrix", "coo_matrix"):
-            return _SparseStandIn
-        raise pickle.UnpicklingError(f"refusing to load global '{module}.{name}'")
-
-
-def _safe_reconstructor(cls, base, state):
-    # copyreg._reconstructor, limited to the classes find_class handed out
-    if isinstance(cls, type) and issubclass(cls, _Recorded):
-        return cls()
-    if cls is np.ndarray:
-        return np.ndarray.__new__(cls, (0,))
-    raise pickle.UnpicklingError(f"refusing to reconstruct {cls!r}")
-
-
-def restricted_load(data: bytes, source: str = "pickle"):
-    """Unpickle `data` with the restricted unpickler; any refusal is an ImavatarError."""
-    try:
-        return RestrictedUnpickler(io.BytesIO(data), encoding="latin1").load()
-    except ImavatarError:
-        raise
-    except Exception as err:  # a fuzzed or hostile file can fail in many ways
-        raise ImavatarError(f"{source}: not a loadable FLAME pickle ({type(err).__name__}: {err})") from None
 
 
 def _to_array(value, key: str, source: str) -> np.ndarray:
     """Plain array from a numpy array, chumpy stand-in or sparse stand-in."""
-    if isinstance(value, _ChumpyStandIn):
+    if isinstance(value, ChumpyStandIn):
         state = getattr(value, "state", None)
         if isinstance(state, dict) and "x" in state:
             return _to_array(state["x"], key, source)
         raise ImavatarError(f"{source}: field '{key}' is a chumpy object without an array ('x')")
-    if isinstance(value, _SparseStandIn):
+    if isinstance(value, SparseStandIn):
         return _sparse_to_dense(value, key, source)
     try:
         arr = np.asarray(value)
@@ -101,28 +40,33 @@ def _to_array(value, key: str, source: str) -> np.ndarray:
     return arr
 
 
-def _sparse_to_dense(value: _SparseStandIn, key: str, source: str) -> np.ndarray:
+def _sparse_to_dense(value: SparseStandIn, key: str, source: str) -> np.ndarray:
     state = getattr(value, "state", None)
+    fmt = getattr(value, "format", "csc")
     try:
         shape = tuple(int(s) for s in state["_shape"])
-        data, indices, indptr = (np.asarray(state[k]) for k in ("data", "indices", "indptr"))
         dense = np.zeros(shape, dtype=np.float64)
-        if state.get("format", "csc") == "csr":
-            for r in range(shape[0]):
-                dense[r, indices[indptr[r]:indptr[r + 1]]] = data[indptr[r]:indptr[r + 1]]
-        else:
-            for c in range(shape[1]):
-                dense[indices[indptr[c]:indptr[c + 1]], c] = data[indptr[c]:indptr[c + 1]]
+        data = np.asarray(state["data"])
+        if fmt == "coo":
+            np.add.at(dense, (np.asarray(state["row"]), np.asarray(state["col"])), data)
+            return dense
+        indices, indptr = np.asarray(state["indices"]), np.asarray(state["indptr"])
+        for k in range(len(indptr) - 1):
+            sl = slice(indptr[k], indptr[k + 1])
+            if fmt == "csr":
+                dense[k, indices[sl]] = data[sl]
+            else:
+                dense[indices[sl], k] = data[sl]
         return dense
     except Exception:
-        raise ImavatarError(f"{source}: field '{key}' is a sparse matrix in an unknown layout") from None
+        raise ImavatarError(f"{source}: field '{key}' is a sparse {fmt} matrix in an unknown layout") from None
 
 
 _REQUIRED = ("v_template", "f", "shapedirs", "posedirs", "J_regressor", "weights", "kintree_table")
 
 
 def flame_to_spec(raw: dict, source: str, shape_params: np.ndarray | None = None,
-                  landmarks: dict | None = None) -> HeadSpec:
+                  landmarks: dict | None = None, landmark_note: str = "") -> HeadSpec:
     """Turn FLAME's raw arrays into a HeadSpec: shape baked into the template, 50 expressions."""
     if not isinstance(raw, dict):
         raise ImavatarError(f"{source}: expected a dict of FLAME arrays, got {type(raw).__name__}")
@@ -148,10 +92,9 @@ def flame_to_spec(raw: dict, source: str, shape_params: np.ndarray | None = None
     if shape_params is not None:
         betas = np.asarray(shape_params, dtype=np.float64).reshape(-1)[:N_SHAPE_FLAME]
         template = template + sd[:, :, :len(betas)] @ betas
+    # posing needs no landmarks; keypoint metrics, tracking and training say so when they need them
     lmk = landmarks if landmarks is not None else {}
-    if "lmk_faces" not in lmk:
-        raise ImavatarError(f"{source}: no 68-point landmark embedding; put DECA's 'landmark_embedding.npy' "
-                            "next to the model or pass landmarks=")
+    note = "" if "lmk_faces" in lmk else (landmark_note or f"{source} has no 68-point landmark embedding")
     return HeadSpec(
         v_template=template.astype(np.float32),
         faces=a["f"].astype(np.int64),
@@ -159,9 +102,10 @@ def flame_to_spec(raw: dict, source: str, shape_params: np.ndarray | None = None
         pose_dirs=np.ascontiguousarray(a["posedirs"].transpose(0, 2, 1)).astype(np.float32),
         weights=a["weights"].astype(np.float32),
         j_regressor=a["J_regressor"].astype(np.float32),
-        lmk_faces=np.asarray(lmk["lmk_faces"], dtype=np.int64).reshape(68),
-        lmk_bary=np.asarray(lmk["lmk_bary"], dtype=np.float32).reshape(68, 3),
+        lmk_faces=np.asarray(lmk["lmk_faces"], dtype=np.int64).reshape(68) if not note else None,
+        lmk_bary=np.asarray(lmk["lmk_bary"], dtype=np.float32).reshape(68, 3) if not note else None,
         name=Path(source).stem,
+        landmark_note=note,
     )
 
 
@@ -170,53 +114,60 @@ def _expect(arr: np.ndarray, shape: tuple, key: str, source: str) -> None:
         raise ImavatarError(f"{source}: field '{key}' must have shape {list(shape)}, got {list(arr.shape)}")
 
 
+LANDMARK_FILES = ("landmark_embedding.npy", "landmark_embedding.npz")  # looked for next to the model
+
+
 def load_landmark_embedding(path: str | Path) -> dict:
-    """DECA-style landmark_embedding.npy (full_lmk_faces_idx [1,68], full_lmk_bary_coords [1,68,3]) or our npz."""
+    """DECA's landmark_embedding.npy (a pickled dict: full_lmk_faces_idx [1, 68],
+    full_lmk_bary_coords [1, 68, 3]), read through the restricted unpickler, or our
+    .npz (lmk_faces [68], lmk_bary [68, 3]) -> {lmk_faces, lmk_bary}."""
     path = Path(path)
-    try:
-        obj = np.load(path, allow_pickle=True, encoding="latin1")
-        obj = obj.item() if isinstance(obj, np.ndarray) and obj.dtype == object else obj
-        if "full_lmk_faces_idx" in obj:
-            return dict(lmk_faces=np.asarray(obj["full_lmk_faces_idx"]).reshape(-1)[:68],
-                        lmk_bary=np.asarray(obj["full_lmk_bary_coords"]).reshape(-1, 3)[:68])
-        return dict(lmk_faces=np.asarray(obj["lmk_faces"]), lmk_bary=np.asarray(obj["lmk_bary"]))
-    except ImavatarError:
-        raise
-    except Exception as err:
-        raise ImavatarError(f"{path}: not a landmark embedding ({type(err).__name__}: {err})") from None
-
-
-def _read_model(path: str | Path, landmark_path: str | Path | None) -> tuple[dict, dict | None, Path]:
-    """The raw FLAME arrays of a .pkl or .npz and its landmark embedding (None when there is none)."""
-    path = Path(path)
-    if not path.is_file():
-        raise ImavatarError(f"{path}: FLAME model file not found")
-    if path.suffix == ".npz":
-        try:
-            with np.load(path, allow_pickle=False) as z:
-                raw = {k: z[k] for k in z.files}
-        except Exception as err:
-            raise ImavatarError(f"{path}: not a readable .npz ({type(err).__name__})") from None
+    obj = read_untrusted(path, "landmark embedding")
+    if not isinstance(obj, dict):
+        raise ImavatarError(f"{path}: expected a dict of landmark arrays, got {type(obj).__name__}")
+    if "full_lmk_faces_idx" in obj:
+        faces, bary = obj["full_lmk_faces_idx"], obj.get("full_lmk_bary_coords")
+    elif "lmk_faces" in obj:
+        faces, bary = obj["lmk_faces"], obj.get("lmk_bary")
+    elif "lmk_face_idx" in obj:  # FLAME's flame_static_embedding.pkl: 51 contour-free points
+        raise ImavatarError(f"{path}: FLAME's static embedding has {np.asarray(obj['lmk_face_idx']).size} landmarks "
+                            "without the jaw contour; the 68-point embedding is DECA's landmark_embedding.npy")
     else:
-        raw = restricted_load(path.read_bytes(), source=str(path))
-    landmarks = None
+        raise ImavatarError(f"{path}: no landmark arrays (expected 'full_lmk_faces_idx' and 'full_lmk_bary_coords' "
+                            f"as in DECA's file, or 'lmk_faces' and 'lmk_bary'); keys: {sorted(map(str, obj))[:8]}")
+    faces = _to_array(faces, "landmark faces", str(path)).reshape(-1)
+    bary = _to_array(bary, "landmark barycentric coordinates", str(path))
+    if len(faces) < 68 or bary.size < 68 * 3 or bary.shape[-1] != 3:
+        raise ImavatarError(f"{path}: expected 68 landmark faces and [68, 3] barycentric coordinates, "
+                            f"got {len(faces)} faces and shape {list(bary.shape)}")
+    bary = bary.reshape(-1, 3)[:68]
+    if not (np.isfinite(bary).all() and (faces[:68] >= 0).all()):
+        raise ImavatarError(f"{path}: landmark faces must be >= 0 and barycentric coordinates finite")
+    return dict(lmk_faces=faces[:68].astype(np.int64), lmk_bary=bary.astype(np.float32))
+
+
+def _read_model(path: str | Path, landmark_path: str | Path | None) -> tuple[dict, dict | None, Path, str]:
+    """The raw FLAME arrays of a .pkl or .npz, its landmark embedding (None when there is none)
+    and, without one, a note naming the files looked for."""
+    path = Path(path)
+    raw = read_untrusted(path, "FLAME model")
     if isinstance(raw, dict) and raw.get("lmk_faces") is not None:
-        landmarks = dict(lmk_faces=raw["lmk_faces"], lmk_bary=raw["lmk_bary"])
-    else:
-        candidates = [landmark_path] if landmark_path else [
-            path.parent / "landmark_embedding.npy", path.parent / "landmark_embedding.npz"]
-        for cand in candidates:
-            if cand is not None and Path(cand).is_file():
-                landmarks = load_landmark_embedding(cand)
-                break
-    return raw, landmarks, path
+        return raw, dict(lmk_faces=raw["lmk_faces"], lmk_bary=raw["lmk_bary"]), path, ""
+    if landmark_path is not None:
+        return raw, load_landmark_embedding(landmark_path), path, ""
+    candidates = [path.parent / name for name in LANDMARK_FILES]
+    for cand in candidates:
+        if cand.is_file():
+            return raw, load_landmark_embedding(cand), path, ""
+    note = f"no landmark embedding was found (looked for {' and '.join(str(c) for c in candidates)}; DECA's file)"
+    return raw, None, path, note
 
 
 def load_flame(path: str | Path, shape_params: np.ndarray | None = None,
                landmark_path: str | Path | None = None) -> HeadSpec:
     """Load generic_model.pkl (FLAME 2020/2023) or a converted .npz into a HeadSpec."""
-    raw, landmarks, path = _read_model(path, landmark_path)
-    return flame_to_spec(raw, str(path), shape_params=shape_params, landmarks=landmarks)
+    raw, landmarks, path, note = _read_model(path, landmark_path)
+    return flame_to_spec(raw, str(path), shape_params=shape_params, landmarks=landmarks, landmark_note=note)
 
 
 def load_flame_shape_space(path: str | Path, n_shape: int = 100,
@@ -230,8 +181,8 @@ def load_flame_shape_space(path: str | Path, n_shape: int = 100,
     """
     if not 0 <= int(n_shape) <= N_SHAPE_FLAME:
         raise ImavatarError(f"{path}: number of shape components must be in [0, {N_SHAPE_FLAME}], got {n_shape}")
-    raw, landmarks, path = _read_model(path, landmark_path)
-    spec = flame_to_spec(raw, str(path), landmarks=landmarks)  # validates shapedirs
+    raw, landmarks, path, note = _read_model(path, landmark_path)
+    spec = flame_to_spec(raw, str(path), landmarks=landmarks, landmark_note=note)  # validates shapedirs
     sd = _to_array(raw["shapedirs"], "shapedirs", str(path))[:, :, :int(n_shape)]  # [V, 3, S]
     return spec, np.ascontiguousarray(sd.transpose(0, 2, 1), dtype=np.float32)
 

@@ -13,6 +13,7 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
+from ..errors import ImavatarError
 from . import lbs as L
 from .params import canonical_pose, check_params
 from .spec import N_EXPR, N_POSE, HeadSpec
@@ -25,7 +26,7 @@ class HeadOutput:
     vertices: Tensor  # [B, V, 3]
     joints: Tensor  # [B, 5, 3] posed joint locations
     transforms: Tensor  # [B, 5, 4, 4] rest -> posed bone transforms
-    landmarks: Tensor  # [B, 68, 3]
+    landmarks: Tensor | None  # [B, 68, 3]; None for a head without a landmark embedding
 
 
 class MorphableHead(nn.Module):
@@ -42,8 +43,10 @@ class MorphableHead(nn.Module):
         self.register_buffer("weights", f(spec.weights))  # [V, 5]
         self.register_buffer("j_regressor", f(spec.j_regressor))  # [5, V]
         self.register_buffer("faces", torch.as_tensor(spec.faces, dtype=torch.long))  # [F, 3]
-        self.register_buffer("lmk_faces", torch.as_tensor(spec.lmk_faces, dtype=torch.long))  # [68]
-        self.register_buffer("lmk_bary", f(spec.lmk_bary))  # [68, 3]
+        # [68] and [68, 3]; empty for a head without an embedding (its landmarks() says why)
+        lmk_faces, lmk_bary = (spec.lmk_faces, spec.lmk_bary) if spec.has_landmarks else (np.zeros(0), np.zeros((0, 3)))
+        self.register_buffer("lmk_faces", torch.as_tensor(lmk_faces, dtype=torch.long))
+        self.register_buffer("lmk_bary", f(lmk_bary))
         self.register_buffer("parents", torch.as_tensor(spec.parents, dtype=torch.long))  # [5]
         colors = spec.colors if spec.colors is not None else np.full((spec.num_vertices, 3), 0.7)
         self.register_buffer("colors", f(colors))  # [V, 3]
@@ -55,10 +58,12 @@ class MorphableHead(nn.Module):
         check_params(expression, pose)
         verts, joints, A = L.lbs(expression, pose, self.v_template, self.expr_dirs, self.pose_dirs,
                                  self.j_regressor, self.parents, self.weights)
-        return HeadOutput(verts, joints, A, self.landmarks(verts))
+        return HeadOutput(verts, joints, A, self.landmarks(verts) if self.spec.has_landmarks else None)
 
-    def landmarks(self, vertices: Tensor) -> Tensor:
+    def landmarks(self, vertices: Tensor, needed_by: str = "this") -> Tensor:
         """vertices: [B, V, 3] -> landmarks [B, 68, 3] from the barycentric embedding."""
+        if not self.spec.has_landmarks:
+            raise ImavatarError(self.spec.missing_landmarks(needed_by))
         tri = vertices[:, self.faces[self.lmk_faces]]  # [B, 68, 3, 3]
         return torch.einsum("blkd,lk->bld", tri, self.lmk_bary.to(vertices.dtype))
 

@@ -32,11 +32,21 @@ class HeadSpec:
     pose_dirs: np.ndarray  # [V, 36, 3] pose correctives P (per pose feature)
     weights: np.ndarray  # [V, 5] skinning weights W, non-negative, rows sum to 1
     j_regressor: np.ndarray  # [5, V] joint regressor, rows sum to 1
-    lmk_faces: np.ndarray  # [68] int, face index of each landmark
-    lmk_bary: np.ndarray  # [68, 3] barycentric coordinates in that face
+    lmk_faces: np.ndarray | None  # [68] int, face index of each landmark (None: no embedding)
+    lmk_bary: np.ndarray | None  # [68, 3] barycentric coordinates in that face
     colors: np.ndarray | None = None  # [V, 3] float in [0, 1] vertex colours (albedo)
     parents: np.ndarray = field(default_factory=lambda: PARENTS.copy())  # [5]
     name: str = "head"
+    landmark_note: str = ""  # without an embedding: why (which files were looked for)
+
+    @property
+    def has_landmarks(self) -> bool:
+        return self.lmk_faces is not None
+
+    def missing_landmarks(self, needed_by: str = "this") -> str:
+        """One line saying that `needed_by` needs a landmark embedding this head lacks."""
+        why = self.landmark_note or "it has no 68-point landmark embedding"
+        return f"head '{self.name}': {needed_by} needs 68 landmarks, but {why}"
 
     def __post_init__(self) -> None:
         self.validate()
@@ -54,8 +64,11 @@ class HeadSpec:
             "pose_dirs": (V, N_POSE_FEATURES, 3),
             "weights": (V, N_JOINTS),
             "j_regressor": (N_JOINTS, V),
-            "lmk_bary": (N_LANDMARKS, 3),
         }
+        require((self.lmk_faces is None) == (self.lmk_bary is None),
+                f"head '{self.name}': fields 'lmk_faces' and 'lmk_bary' come together (both or neither)")
+        if self.has_landmarks:
+            expect["lmk_bary"] = (N_LANDMARKS, 3)
         require(V > 0, f"head '{self.name}': v_template must be [V, 3], got {self.v_template.shape}")
         for key, shape in expect.items():
             arr = getattr(self, key)
@@ -72,14 +85,15 @@ class HeadSpec:
             self.faces.min() >= 0 and self.faces.max() < V,
             f"head '{self.name}': field 'faces' indexes vertices outside [0, {V})",
         )
-        require(
-            tuple(self.lmk_faces.shape) == (N_LANDMARKS,),
-            f"head '{self.name}': field 'lmk_faces' must have shape [68], got {list(self.lmk_faces.shape)}",
-        )
-        require(
-            self.lmk_faces.min() >= 0 and self.lmk_faces.max() < len(self.faces),
-            f"head '{self.name}': field 'lmk_faces' indexes faces outside [0, {len(self.faces)})",
-        )
+        if self.has_landmarks:
+            require(
+                tuple(self.lmk_faces.shape) == (N_LANDMARKS,),
+                f"head '{self.name}': field 'lmk_faces' must have shape [68], got {list(self.lmk_faces.shape)}",
+            )
+            require(
+                self.lmk_faces.min() >= 0 and self.lmk_faces.max() < len(self.faces),
+                f"head '{self.name}': field 'lmk_faces' indexes faces outside [0, {len(self.faces)})",
+            )
         require(
             (self.weights >= -1e-6).all() and np.allclose(self.weights.sum(1), 1.0, atol=1e-4),
             f"head '{self.name}': field 'weights' must be non-negative with rows summing to 1",
@@ -97,8 +111,11 @@ class HeadSpec:
     # -- persistence (the checkpoint stores the spec so a run is self-contained) --
     def to_arrays(self) -> dict:
         out = {k: getattr(self, k) for k in (
-            "v_template", "faces", "expr_dirs", "pose_dirs", "weights", "j_regressor",
-            "lmk_faces", "lmk_bary", "parents")}
+            "v_template", "faces", "expr_dirs", "pose_dirs", "weights", "j_regressor", "parents")}
+        if self.has_landmarks:
+            out["lmk_faces"], out["lmk_bary"] = self.lmk_faces, self.lmk_bary
+        else:
+            out["landmark_note"] = np.array(self.landmark_note)
         if self.colors is not None:
             out["colors"] = self.colors
         out["name"] = np.array(self.name)
@@ -106,8 +123,9 @@ class HeadSpec:
 
     @classmethod
     def from_arrays(cls, arrays: dict, source: str = "head") -> "HeadSpec":
-        keys = ("v_template", "faces", "expr_dirs", "pose_dirs", "weights", "j_regressor",
-                "lmk_faces", "lmk_bary")
+        keys = ("v_template", "faces", "expr_dirs", "pose_dirs", "weights", "j_regressor")
+        if "landmark_note" not in arrays:  # a head without landmarks says so; others must carry them
+            keys += ("lmk_faces", "lmk_bary")
         missing = [k for k in keys if k not in arrays]
         if missing:
             raise ImavatarError(f"{source}: head spec is missing field(s) {missing}")
@@ -119,11 +137,12 @@ class HeadSpec:
             pose_dirs=f32(arrays["pose_dirs"]),
             weights=f32(arrays["weights"]),
             j_regressor=f32(arrays["j_regressor"]),
-            lmk_faces=np.asarray(arrays["lmk_faces"], dtype=np.int64),
-            lmk_bary=f32(arrays["lmk_bary"]),
+            lmk_faces=np.asarray(arrays["lmk_faces"], dtype=np.int64) if "lmk_faces" in arrays else None,
+            lmk_bary=f32(arrays["lmk_bary"]) if "lmk_bary" in arrays else None,
             colors=f32(arrays["colors"]) if arrays.get("colors") is not None else None,
             parents=np.asarray(arrays.get("parents", PARENTS), dtype=np.int64),
             name=str(arrays.get("name", source)),
+            landmark_note=str(arrays.get("landmark_note", "")),
         )
 
     def save_npz(self, path: str | Path) -> None:

@@ -45,6 +45,8 @@ class LandmarkModel(nn.Module):
     def __init__(self, head: MorphableHead, shape_dirs: np.ndarray | Tensor | None = None):
         """shape_dirs: [V, S, 3] identity components in the head spec's units (metres), or None."""
         super().__init__()
+        if not head.spec.has_landmarks:
+            raise ImavatarError(head.spec.missing_landmarks("fitting the video (preprocess)"))
         tri = head.faces[head.lmk_faces]  # [68, 3] vertex ids
         iris = self._iris_vertices(head)
         ids = torch.cat([tri.reshape(-1), iris])

@@ -24,6 +24,17 @@ class CoarseMesh:
     def empty(self) -> bool:
         return self.faces.shape[0] == 0
 
+    def to_state(self) -> dict:
+        """Tensors only, so a checkpoint holding the mesh opens with torch's weights-only loader."""
+        return {"verts": self.verts, "faces": self.faces, "baked": dict(self.baked)}
+
+    @classmethod
+    def from_state(cls, state) -> "CoarseMesh | None":
+        """Inverse of to_state; None stays None, and a CoarseMesh (older checkpoints held the object) passes."""
+        if state is None or isinstance(state, CoarseMesh):
+            return state
+        return cls(state["verts"], state["faces"], dict(state["baked"]))
+
     def deform(self, deformer, cond: Condition, b: int) -> Tensor:
         """Vertices in frame b's deformed space: [V, 3]"""
         frame = torch.full((self.verts.shape[0],), b, dtype=torch.long, device=self.verts.device)

@@ -70,10 +70,11 @@ class Renderer:
 
     def fast_state(self) -> dict:
         """What the fast path carries between calls (for exact resumes)."""
-        return {"mesh": self.mesh, "since_refresh": self._since_refresh, "stale": self._stale}
+        return {"mesh": self.mesh.to_state() if self.mesh is not None else None,
+                "since_refresh": self._since_refresh, "stale": self._stale}
 
     def load_fast_state(self, state: dict) -> None:
-        self.mesh = state.get("mesh")
+        self.mesh = CoarseMesh.from_state(state.get("mesh"))
         self._since_refresh = int(state.get("since_refresh", 0))
         self._stale = bool(state.get("stale", False))
 

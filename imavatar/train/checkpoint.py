@@ -6,16 +6,20 @@ renames it over the target (`os.replace` is atomic on POSIX and Windows), so
 `ckpt.pt` is always either the previous or the new complete checkpoint, even when
 the process is killed mid-write. Periodic copies are hard links to that file.
 
-Why `torch.load(weights_only=False)`: a training state holds more than tensors
-(config dataclasses, numpy arrays, Python/numpy RNG states), which the restricted
-weights-only unpickler refuses. Full unpickling can run code from the file, so we
-first check, without unpickling, that the file is a complete torch archive whose
-pickle starts with our format marker; anything else is refused with a clear
-message. Only load checkpoints you trust, as with any pickle.
+Avatars are files people share, so opening one must not run code from it. A
+checkpoint is read with `torch.load(weights_only=True)`, torch's unpickler that
+rebuilds tensors and plain containers and calls nothing else; the state is saved as
+such a tree (plain_state.py: configs as dicts, numpy arrays as tagged tensors).
+Before unpickling anything we check that the file is a complete torch archive whose
+pickle starts with our format marker. Version-1 checkpoints were full pickles
+(dataclass objects inside), which only a full unpickler reads, and a full unpickler
+runs whatever the file says: those open only with `trust=True`
+(`--trust-checkpoint`), for files whose origin the user vouches for.
 """
 from __future__ import annotations
 
 import os
+import pickle
 import pickletools
 import re
 import shutil
@@ -26,9 +30,13 @@ from pathlib import Path
 import torch
 
 from ..errors import ImavatarError
+from .plain_state import from_plain, to_plain
 
 FORMAT = "imavatar-ckpt"
-VERSION = 1  # bump when the layout of `state` changes incompatibly
+VERSION = 2  # bump when the layout of `state` changes incompatibly
+FIRST_SAFE_VERSION = 2  # version 1 was a full pickle: opened only when trusted
+TRUST_HINT = ("pass --trust-checkpoint to open it anyway, only if you trust where the file came from "
+              "(a full unpickler runs any code the file holds)")
 
 
 def _fsync_dir(folder: Path) -> None:
@@ -73,10 +81,11 @@ def remove_stale_temp_files(path) -> list[Path]:
 
 
 def save_checkpoint(path, state: dict, *, format: str = FORMAT, version: int = VERSION) -> Path:
-    """Atomically write `state` (any torch-picklable dict) to path; returns the path."""
+    """Atomically write `state` (tensors, numpy arrays, plain values and containers) to path; returns the path."""
     if not isinstance(state, dict):
         raise ImavatarError(f"{path}: checkpoint state must be a dict, got {type(state).__name__}")
     path = Path(path)
+    state = to_plain(state, f"{path}: state")
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
         remove_stale_temp_files(path)
@@ -154,20 +163,35 @@ def checkpoint_info(path, expect_format: str = FORMAT) -> dict:
 
 
 def load_checkpoint(path, expect_format: str = FORMAT, *, max_version: int = VERSION,
-                    map_location="cpu") -> dict:
-    """The state dict saved by save_checkpoint; clear ImavatarError for anything else."""
+                    map_location="cpu", trust: bool = False) -> dict:
+    """The state dict saved by save_checkpoint; clear ImavatarError for anything else.
+
+    trust: also open version-1 checkpoints and anything else torch can unpickle, with
+    the full unpickler (runs code a hostile file holds; see the module docstring)."""
     path = Path(path)
     info = checkpoint_info(path, expect_format)
     if info["version"] > max_version:
         raise ImavatarError(f"{path}: checkpoint version {info['version']} is newer than this imavatar reads "
                             f"(<= {max_version}); update imavatar")
+    if info["version"] < FIRST_SAFE_VERSION and not trust:
+        raise ImavatarError(f"{path}: checkpoint version {info['version']} was written by an older imavatar as a full "
+                            f"pickle, which can run code when opened; {TRUST_HINT}")
     try:
-        payload = torch.load(path, map_location=map_location, weights_only=False)  # see module docstring
+        payload = torch.load(path, map_location=map_location, weights_only=not trust)
+    except pickle.UnpicklingError as err:  # the weights-only unpickler met something that could call code
+        raise ImavatarError(f"{path}: refusing to open: the checkpoint holds more than tensors and plain values "
+                            f"({_refused_global(err)}), which a checkpoint of ours never does; {TRUST_HINT}") from None
     except Exception as err:
         raise ImavatarError(f"{path}: corrupt checkpoint ({type(err).__name__}: {str(err).splitlines()[0]})") from None
     if not isinstance(payload, dict) or payload.get("format") != expect_format or not isinstance(payload.get("state"), dict):
         raise ImavatarError(f"{path}: not an imavatar checkpoint (unexpected content)")
-    return payload["state"]
+    return from_plain(payload["state"])
+
+
+def _refused_global(err: Exception) -> str:
+    """What torch's weights-only unpickler refused, in a few words (e.g. 'GLOBAL posix.system')."""
+    m = re.search(r"GLOBAL [\w.]+", str(err))
+    return m.group(0) if m else type(err).__name__
 
 
 def _copy_pattern(path: Path) -> re.Pattern:

@@ -17,6 +17,7 @@ from ..fields.presets import FieldsConfig, preset
 from ..morphable.head import MorphableHead
 from ..morphable.spec import HeadSpec
 from ..render.avatar import ImplicitAvatar
+from ..render.coarse_mesh import CoarseMesh
 from ..render.config import TracerConfig
 from ..render.renderer import Renderer
 from .checkpoint import load_checkpoint
@@ -89,16 +90,18 @@ def avatar_from_state(state: dict, path: str | Path = "checkpoint", device="cpu"
         step=int(state.get("step", 0)),
         train_expression=np.asarray(dist.get("expression", np.zeros((0, 50))), np.float32),
         train_pose=np.asarray(dist.get("pose", np.zeros((0, 15))), np.float32),
-        coarse_mesh=(state.get("fast_path") or {}).get("mesh"),
+        coarse_mesh=CoarseMesh.from_state((state.get("fast_path") or {}).get("mesh")),
         path=path,
         config=dict(state.get("config", {})),
         intrinsics=np.asarray(state["intrinsics"], np.float32) if "intrinsics" in state else None,
     )
 
 
-def load_trained_avatar(path: str | Path, device="cpu") -> TrainedAvatar:
-    """Load `imavatar train`'s ckpt.pt; clear errors for missing, corrupt or foreign files."""
-    return avatar_from_state(load_checkpoint(path, map_location="cpu"), path, device)
+def load_trained_avatar(path: str | Path, device="cpu", trust: bool = False) -> TrainedAvatar:
+    """Load `imavatar train`'s ckpt.pt; clear errors for missing, corrupt or foreign files.
+
+    trust: also open checkpoints that need the full unpickler (see train/checkpoint.py)."""
+    return avatar_from_state(load_checkpoint(path, map_location="cpu", trust=trust), path, device)
 
 
 def resolve_device(name: str) -> torch.device:

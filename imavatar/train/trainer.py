@@ -58,8 +58,9 @@ def training_subject(split, subject: str | None, flame: str | None) -> tuple[Hea
 class Trainer:
     def __init__(self, data_dir: str | Path, run_dir: str | Path, cfg: TrainConfig | None = None,
                  subject: str | None = None, flame: str | None = None, device="cpu", resume: bool = False,
-                 progress: bool = True):
+                 progress: bool = True, trust_checkpoint: bool = False):
         self.run_dir = Path(run_dir)
+        self.trust_checkpoint = trust_checkpoint  # --resume of a checkpoint that needs the full unpickler
         self.ckpt_path = self.run_dir / CKPT_NAME
         self.device = torch.device(device)
         self.dist = DistContext.from_env(self.device)
@@ -69,7 +70,7 @@ class Trainer:
         if resume:
             if not self.ckpt_path.is_file():
                 raise ImavatarError(f"--resume: no checkpoint at {self.ckpt_path}")
-            state = load_checkpoint(self.ckpt_path)
+            state = load_checkpoint(self.ckpt_path, trust=trust_checkpoint)
             cfg = TrainConfig.from_dict(state["config"])
             subject = state.get("subject", subject)
         elif self.ckpt_path.exists():
@@ -151,7 +152,7 @@ class Trainer:
 
     def rollback(self) -> None:
         """Back to the last checkpoint with half the learning rate."""
-        state = load_checkpoint(self.ckpt_path)
+        state = load_checkpoint(self.ckpt_path, trust=self.trust_checkpoint)
         step, guard, lr_scale = self.step, self.guard.state_dict(), self.lr_scale
         self._load_state(state)
         self.step = step  # keep drawing new batches instead of replaying the failing ones

@@ -1,4 +1,5 @@
-"""Property-based fuzzing of the two readers that take untrusted files.
+"""Property-based fuzzing of the readers that take untrusted files (flame_params.json, FLAME pickles,
+landmark embeddings, checkpoints).
 
 Any input either loads or raises ImavatarError: never another exception, never code execution.
 """
@@ -12,7 +13,7 @@ from hypothesis import HealthCheck, given, settings, strategies as st
 
 from imavatar.data.format import read_sequence
 from imavatar.errors import ImavatarError
-from imavatar.morphable.flame import restricted_load
+from imavatar.morphable.flame import load_landmark_embedding, restricted_load
 
 CANARY = "/tmp/imavatar_fuzz_canary"
 
@@ -105,4 +106,44 @@ def test_restricted_unpickler_never_runs_code(payload):
         restricted_load(payload, "fuzz.pkl")
     except ImavatarError as err:
         assert "fuzz.pkl" in str(err)
+    assert not os.path.exists(CANARY)
+
+
+def _npy(payload: bytes, header: dict | None = None) -> bytes:
+    text = repr(header if header is not None else {"descr": "|O", "fortran_order": False, "shape": ()}).encode() + b"\n"
+    return b"\x93NUMPY\x01\x00" + len(text).to_bytes(2, "little") + text + payload
+
+
+def _npy_files():
+    """.npy files as np.save writes an object array (a dict of arrays, hostile objects inside), then corrupted."""
+    arrays = st.builds(lambda n: np.arange(n, dtype=np.float32), st.integers(0, 5))
+    leaves = st.one_of(json_leaf, arrays, st.just(_Canary()))
+    dicts = st.dictionaries(st.sampled_from(["full_lmk_faces_idx", "full_lmk_bary_coords", "lmk_faces", "lmk_bary", "x"]),
+                            leaves, max_size=4)
+    saved = st.builds(lambda d, proto: _npy(pickle.dumps(np.array(d, dtype=object), protocol=proto)), dicts,
+                      st.integers(0, 5))
+    headers = st.fixed_dictionaries({"descr": st.sampled_from(["|O", "<f4", "O", "|u1"]),
+                                     "fortran_order": st.booleans(), "shape": st.tuples(st.integers(0, 3))})
+    odd_header = st.builds(lambda h, b: _npy(b, h), headers, st.binary(max_size=64))
+
+    def flip(data: bytes, pos: int, byte: int) -> bytes:
+        pos %= len(data)
+        return data[:pos] + bytes([byte]) + data[pos + 1:]
+
+    corrupted = st.builds(flip, saved, st.integers(0, 10**6), st.integers(0, 255))
+    return st.one_of(saved, odd_header, corrupted, st.binary(max_size=80).map(lambda b: b"\x93NUMPY" + b))
+
+
+@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(data=_npy_files())
+def test_landmark_loader_never_runs_code(tmp_path, data):
+    if os.path.exists(CANARY):
+        os.remove(CANARY)
+    path = tmp_path / "landmark_embedding.npy"
+    path.write_bytes(data)
+    try:
+        emb = load_landmark_embedding(path)
+        assert emb["lmk_faces"].shape == (68,) and emb["lmk_bary"].shape == (68, 3)
+    except ImavatarError as err:
+        assert "landmark_embedding.npy" in str(err) and "\n" not in str(err)
     assert not os.path.exists(CANARY)

@@ -24,20 +24,58 @@ class Config:
 
 
 def sample_state():
-    return {"step": 12, "model": {"w": torch.randn(4, 3), "b": torch.zeros(3)}, "config": Config(),
+    return {"step": 12, "model": {"w": torch.randn(4, 3), "b": torch.zeros(3)}, "config": dataclasses.asdict(Config()),
             "np_rng": np.random.default_rng(0).bit_generator.state, "torch_rng": torch.get_rng_state(),
-            "array": np.arange(5.0)}
+            "py_rng": random.Random(3).getstate(), "array": np.arange(5.0), "name": np.array("head"),
+            "ids": np.arange(4, dtype=np.int64).reshape(2, 2), "flags": np.array([True, False]), "scale": np.float32(4)}
 
 
-def test_roundtrip(tmp_path):
+def test_roundtrip_opens_with_the_weights_only_loader(tmp_path):
     state = sample_state()
     path = ck.save_checkpoint(tmp_path / "run" / "ckpt.pt", state)
+    torch.load(path, weights_only=True)  # nothing but tensors and plain values inside
     back = ck.load_checkpoint(path)
-    assert back["step"] == 12 and back["config"] == Config()
+    assert back["step"] == 12 and back["config"] == dataclasses.asdict(Config())
     assert torch.equal(back["model"]["w"], state["model"]["w"])
-    assert torch.equal(back["torch_rng"], state["torch_rng"]) and np.array_equal(back["array"], state["array"])
+    assert torch.equal(back["torch_rng"], state["torch_rng"])
+    assert back["np_rng"] == state["np_rng"] and back["py_rng"] == state["py_rng"]
+    for key in ("array", "name", "ids", "flags"):  # numpy arrays come back as numpy arrays of their dtype
+        assert isinstance(back[key], np.ndarray) and back[key].dtype == state[key].dtype
+        np.testing.assert_array_equal(back[key], state[key])
+    assert back["scale"] == 4.0
     assert ck.checkpoint_info(path) == {"format": ck.FORMAT, "version": ck.VERSION}
     assert [p.name for p in path.parent.iterdir()] == ["ckpt.pt"]  # no temp file left
+
+
+def test_objects_that_would_need_a_full_unpickler_are_refused_when_saving(tmp_path):
+    with pytest.raises(ImavatarError, match=r"state.config: a Config cannot be saved"):
+        ck.save_checkpoint(tmp_path / "ckpt.pt", {"config": Config()})
+    assert not (tmp_path / "ckpt.pt").exists()
+
+
+class _Canary:
+    def __init__(self, path):
+        self.path = str(path)
+
+    def __reduce__(self):
+        return (os.system, (f"touch {self.path}",))
+
+
+def test_hostile_checkpoint_runs_nothing_and_old_ones_need_trust(tmp_path):
+    canary = tmp_path / "pwned"
+    for version in (1, ck.VERSION):  # the marker first, the payload after
+        path = tmp_path / f"evil{version}.pt"
+        torch.save({"format": ck.FORMAT, "version": version, "state": {"step": 0, "x": _Canary(canary)}}, path)
+        with pytest.raises(ImavatarError, match="--trust-checkpoint") as err:
+            ck.load_checkpoint(path)
+        assert "\n" not in str(err.value) and str(path) in str(err.value)
+    assert not canary.exists()
+    # a genuine version-1 checkpoint (a dataclass inside) opens when the user trusts it
+    old = tmp_path / "old.pt"
+    torch.save({"format": ck.FORMAT, "version": 1, "state": {"step": 3, "config": Config()}}, old)
+    with pytest.raises(ImavatarError, match="version 1 was written by an older imavatar"):
+        ck.load_checkpoint(old)
+    assert ck.load_checkpoint(old, trust=True)["config"] == Config()
 
 
 def test_missing_truncated_corrupt_and_foreign_files(tmp_path):
@@ -72,10 +110,19 @@ def test_newer_version_and_bad_state(tmp_path):
         ck.save_checkpoint(tmp_path / "ckpt.pt", [1, 2])
 
 
-def test_failed_save_keeps_previous_file(tmp_path):
+def test_failed_save_keeps_previous_file(tmp_path, monkeypatch):
     path = ck.save_checkpoint(tmp_path / "ckpt.pt", {"step": 1})
-    with pytest.raises((pickle.PicklingError, AttributeError)):  # lambdas do not pickle
+    with pytest.raises(ImavatarError, match="state.bad: a function cannot be saved"):
         ck.save_checkpoint(path, {"step": 2, "bad": lambda: None})
+
+    def half_written(obj, f):
+        f.write(b"PK\x03\x04 partial")
+        raise RuntimeError("interrupted")
+
+    monkeypatch.setattr(ck.torch, "save", half_written)
+    with pytest.raises(RuntimeError, match="interrupted"):
+        ck.save_checkpoint(path, {"step": 3})
+    monkeypatch.undo()
     assert ck.load_checkpoint(path) == {"step": 1}
     assert [p.name for p in tmp_path.iterdir()] == ["ckpt.pt"]
 

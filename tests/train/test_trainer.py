@@ -116,3 +116,32 @@ def test_full_disk_during_training_stops_with_one_line_and_keeps_the_checkpoint(
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "No space left on device" in err[0] and "unchanged" in err[0]
     assert (run / "ckpt.pt").read_bytes() == before
+
+
+def _as_version_1(path, out):
+    """The checkpoint as imavatar wrote it before version 2: a full pickle holding the mesh object."""
+    from imavatar.render.coarse_mesh import CoarseMesh
+    from imavatar.train import checkpoint as ck
+
+    state = ck.load_checkpoint(path)
+    state["fast_path"]["mesh"] = CoarseMesh.from_state(state["fast_path"]["mesh"])
+    torch.save({"format": ck.FORMAT, "version": 1, "state": state}, out)
+
+
+def test_trained_checkpoints_open_weights_only_and_old_ones_when_trusted(tiny_dataset, tmp_path, capsys):
+    from imavatar.cli import main
+
+    Trainer(tiny_dataset, tmp_path / "run", tiny_config(), progress=False).run(iters=2)
+    torch.load(tmp_path / "run" / "ckpt.pt", weights_only=True)  # nothing that could call code
+    old = tmp_path / "old" / "ckpt.pt"
+    old.parent.mkdir()
+    _as_version_1(tmp_path / "run" / "ckpt.pt", old)
+    mesh = ["mesh", str(old), "--out", str(tmp_path / "m.ply")]
+    assert main(mesh) == 2
+    assert "--trust-checkpoint" in capsys.readouterr().err
+    assert main(mesh + ["--trust-checkpoint"]) == 0 and (tmp_path / "m.ply").is_file()
+    with pytest.raises(ImavatarError, match="--trust-checkpoint"):
+        Trainer(tiny_dataset, old.parent, resume=True, progress=False)
+    resumed = Trainer(tiny_dataset, old.parent, resume=True, progress=False, trust_checkpoint=True)
+    resumed.run(iters=3)  # and its next save is a safe one
+    torch.load(old, weights_only=True)
