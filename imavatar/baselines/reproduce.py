@@ -36,6 +36,7 @@ class ReproduceConfig:
     grid_columns: int = 4
     device: str = "cpu"
     train_overrides: dict = field(default_factory=dict)
+    detail: str = "full"  # the subjects' geometry beyond the morphable head (synth --detail)
 
 
 def parse_subjects(text: str) -> list:
@@ -65,7 +66,8 @@ def ensure_subject_data(out: Path, subject: str, cfg: ReproduceConfig) -> Path:
     data = out / "data" / slug(subject)
     if not (data / "test").is_dir() or not (data / "train").is_dir():
         generate(data, resolve_subject(subject), SynthConfig(resolution=cfg.resolution, train_frames=cfg.train_frames,
-                                                             test_frames=cfg.test_frames), overwrite=True,
+                                                             test_frames=cfg.test_frames, detail=cfg.detail),
+                 overwrite=True,
                  progress=False)
     return data
 

@@ -10,6 +10,8 @@ def add_arguments(parser) -> None:
     parser.add_argument("--minutes", type=float, default=10.0, help="training time budget")
     parser.add_argument("--iters", type=int, help="train this many steps instead of a time budget")
     parser.add_argument("--synth-res", type=int, default=128, help="resolution of the synthetic images")
+    parser.add_argument("--detail", default="full", choices=["full", "none"],
+                        help="the subject's geometry beyond the morphable head (identity, skin relief, hair)")
     parser.add_argument("--train-frames", type=int, default=300)
     parser.add_argument("--test-frames", type=int, default=60)
     parser.add_argument("--res", type=int, default=128, help="training (and evaluation) resolution")
@@ -27,6 +29,7 @@ def run(args) -> int:
     from imavatar.data.synth import SynthConfig, generate
     from imavatar.eval.evaluate import evaluate
     from imavatar.eval.report import format_value, write_markdown, write_metrics_json
+    from imavatar.eval.template import evaluate_template
     from imavatar.extract.avatar_mesh import bake_mesh, canonical_mesh, posed_trimesh
     from imavatar.morphable.params import parse_expression, parse_pose
     from imavatar.morphable.subject import resolve_subject
@@ -44,7 +47,8 @@ def run(args) -> int:
     if (data / "test" / "flame_params.json").is_file():
         print("      (already there, reused)")
     else:
-        cfg = SynthConfig(resolution=args.synth_res, train_frames=args.train_frames, test_frames=args.test_frames)
+        cfg = SynthConfig(resolution=args.synth_res, train_frames=args.train_frames, test_frames=args.test_frames,
+                          detail=args.detail)
         summary = generate(data, resolve_subject(args.subject), cfg, overwrite=True)
         print(f"      {summary['splits']['train']['frames']} train + {summary['splits']['test']['frames']} test frames "
               f"in {summary['seconds']:.1f} s")
@@ -60,9 +64,13 @@ def run(args) -> int:
     metrics = evaluate(trained, data, "test", args.res, max_frames=args.eval_frames)
     write_metrics_json(out / "metrics.json", metrics)
     write_markdown(out / "metrics.md", metrics_markdown(metrics, f"demo: {args.subject}, step {trained.step}"))
-    print(f"      face PSNR {format_value(metrics['face']['psnr'])} dB, SSIM {format_value(metrics['face']['ssim'])}, "
-          f"normal error {format_value(metrics['normal_error_deg'])} deg, keypoints "
-          f"{format_value(metrics['keypoint_error_px'])} px -> {out / 'metrics.json'}")
+    floor = evaluate_template(trained.avatar.head.spec, data, "test", args.res, max_frames=args.eval_frames,
+                              progress=False)
+    write_metrics_json(out / "metrics_template.json", floor)
+    for name, m in (("avatar", metrics), ("template only", floor)):
+        print(f"      {name:>13}: face PSNR {format_value(m['face']['psnr'])} dB, SSIM {format_value(m['face']['ssim'])}, "
+              f"normal error {format_value(m['normal_error_deg'])} deg, keypoints {format_value(m['keypoint_error_px'])} px")
+    print(f"      -> {out / 'metrics.json'} ({out / 'metrics_template.json'}: the morphable head alone, the floor)")
 
     print("[4/5] meshes")
     avatar = trained.avatar

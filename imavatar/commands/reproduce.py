@@ -18,6 +18,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--eval-frames", type=int, help="evaluate at most this many test frames")
     parser.add_argument("--rays", type=int, help="rays per training step (TrainConfig default otherwise)")
     parser.add_argument("--mesh-resolution", type=int, help="fast-path coarse mesh grid")
+    parser.add_argument("--init", choices=("template", "sphere"), help="start of every surface method "
+                        "(TrainConfig default otherwise: the template)")
+    parser.add_argument("--detail", choices=("full", "none"), default="full",
+                        help="the synthetic subjects' geometry beyond the morphable head (see imavatar synth)")
     parser.add_argument("--eval-mesh-res", type=int, default=128, help="marching-cubes grid of the chamfer meshes")
     parser.add_argument("--device", default="auto", help="auto, cpu or cuda[:N]")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -31,11 +35,12 @@ def run(args) -> int:
     if args.minutes_per_run is None and args.iters_per_run is None:
         raise ImavatarError("reproduce: give --minutes-per-run T or --iters-per-run N")
     methods = tuple(m.strip() for m in args.methods.split(",") if m.strip()) if args.methods else ALL_METHODS
-    overrides = {k: v for k, v in (("rays", args.rays), ("mesh_resolution", args.mesh_resolution)) if v is not None}
+    overrides = {k: v for k, v in (("rays", args.rays), ("mesh_resolution", args.mesh_resolution), ("init", args.init))
+                 if v is not None}
     cfg = ReproduceConfig(subjects=parse_subjects(args.subjects), methods=methods, minutes=args.minutes_per_run,
                           iters=args.iters_per_run, resolution=args.res, train_frames=args.train_frames,
                           test_frames=args.test_frames, eval_frames=args.eval_frames,
-                          eval_mesh_resolution=args.eval_mesh_res,
+                          eval_mesh_resolution=args.eval_mesh_res, detail=args.detail,
                           device=str(resolve_device(args.device)), train_overrides=overrides)
     res = reproduce(args.out, cfg, progress=not args.quiet)
     print(res["table"].read_text())

@@ -73,6 +73,7 @@ def run(args) -> int:
     cfg = config_from_args(args)
     if args.no_flame_loss:
         cfg.flame_weight = 0.0
+        cfg.flame_distance_weight = 0.0
     trainer = Trainer(args.data, args.out, cfg, subject=args.subject, flame=args.flame,
                       device=resolve_device(args.device), resume=args.resume, progress=not args.quiet,
                       trust_checkpoint=args.trust_checkpoint)

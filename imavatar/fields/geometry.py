@@ -3,6 +3,9 @@
 Level set 0 is the surface, negative inside. Geometric initialisation makes the
 untrained field the sdf of a sphere (Atzmon & Lipman), which the tracer needs
 to find any surface at all in the first iterations.
+
+The MLP reads [x, PE(x)] ('frequency') or [x, PE(x), hash-grid features] ('hashgrid');
+either way only x drives the initial field.
 """
 from __future__ import annotations
 
@@ -12,6 +15,7 @@ import torch
 from torch import Tensor, nn
 
 from .encoding import PositionalEncoding
+from .hashgrid import HashGridEncoding
 from .mlp import Softplus, apply_weight_norm, check_features, check_points
 from .presets import GeometryConfig
 
@@ -22,9 +26,10 @@ class GeometryField(nn.Module):
         cfg = cfg or GeometryConfig()
         self.cfg = cfg
         self.encoding = PositionalEncoding(3, cfg.n_freqs)
+        self.hashgrid = make_hashgrid(cfg) if cfg.encoding == "hashgrid" else None
         self.feature_dim = cfg.feature_dim
         self.latent_dim = cfg.latent_dim
-        d_in = self.encoding.out_dim + cfg.latent_dim
+        d_in = self.encoding.out_dim + (self.hashgrid.out_dim if self.hashgrid is not None else 0) + cfg.latent_dim
         self.d_in = d_in
         # the encoded input is concatenated again before the middle layer
         self.skip = max(1, cfg.n_layers // 2)
@@ -65,7 +70,7 @@ class GeometryField(nn.Module):
             nn.init.normal_(layer.weight, 0.0, math.sqrt(2) / math.sqrt(d_out))
             nn.init.zeros_(layer.bias)
             if i == 0:
-                layer.weight[:, 3:] = 0.0  # only the raw coordinates drive the initial field
+                layer.weight[:, 3:] = 0.0  # only the raw coordinates drive the initial field (not PE, hash, latent)
             elif i == self.skip:
                 layer.weight[:, -(self.d_in - 3):] = 0.0
 
@@ -73,6 +78,8 @@ class GeometryField(nn.Module):
         """x: [N, 3], latent: [N, latent_dim] or None -> sdf [N], feature [N, feature_dim]"""
         check_points(x, "geometry field")
         h = self.encoding(x)
+        if self.hashgrid is not None:
+            h = torch.cat([h, self.hashgrid(x)], -1)
         if self.latent_dim:
             if latent is None:
                 latent = x.new_zeros(x.shape[0], self.latent_dim)
@@ -90,3 +97,18 @@ class GeometryField(nn.Module):
     def sdf(self, x: Tensor, latent: Tensor | None = None) -> Tensor:
         """x: [N, 3] -> [N]"""
         return self(x, latent)[0]
+
+    def table_parameters(self) -> list:
+        """The hash grid's feature tables (empty for 'frequency'): they want a larger learning rate
+        than the MLP, as in Instant-NGP."""
+        return list(self.hashgrid.parameters()) if self.hashgrid is not None else []
+
+    def set_progress(self, progress: float) -> None:
+        """Training progress in [0, 1]: opens the hash grid's finer levels (no-op for 'frequency')."""
+        if self.hashgrid is not None:
+            self.hashgrid.set_progress(progress)
+
+
+def make_hashgrid(cfg: GeometryConfig) -> HashGridEncoding:
+    return HashGridEncoding(cfg.hash_levels, cfg.hash_features, cfg.hash_log2_size, cfg.hash_base_resolution,
+                            cfg.hash_growth, cfg.hash_bound, cfg.hash_coarse_levels)

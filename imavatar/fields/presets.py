@@ -8,6 +8,8 @@ from dataclasses import asdict, dataclass, field
 
 from ..errors import ImavatarError, check_options
 
+ENCODINGS = ("frequency", "hashgrid")  # GeometryConfig.encoding
+
 
 @dataclass
 class GeometryConfig:
@@ -25,6 +27,26 @@ class GeometryConfig:
     """per-frame latent code length (0 = none)"""
     weight_norm: bool = True
     """weight normalisation on every layer (IDR)"""
+    encoding: str = "frequency"
+    """input of the MLP: 'frequency' = [x, PE(x)]; 'hashgrid' = [x, PE(x), hash features] (few n_freqs then)"""
+    hash_levels: int = 16
+    """hashgrid: number of resolution levels"""
+    hash_features: int = 2
+    """hashgrid: features stored per grid vertex and level"""
+    hash_log2_size: int = 16
+    """hashgrid: log2 of the rows per hashed level (coarse levels that fit are stored densely)"""
+    hash_base_resolution: int = 16
+    """hashgrid: cells per axis of the coarsest level"""
+    hash_growth: float = 1.3
+    """hashgrid: resolution factor between consecutive levels"""
+    hash_bound: float = 1.2
+    """hashgrid: the grids cover the cube [-bound, bound]^3 (scaled units; the tracer's bounding sphere)"""
+    hash_coarse_levels: int = 4
+    """hashgrid: levels open at training progress 0 (coarse-to-fine; the trainer calls set_progress)"""
+
+    def __post_init__(self):
+        if self.encoding not in ENCODINGS:
+            raise ImavatarError(f"geometry config: encoding must be one of {list(ENCODINGS)}, got '{self.encoding}'")
 
 
 @dataclass
@@ -95,7 +117,17 @@ def cpu() -> FieldsConfig:
     )
 
 
-PRESETS = {"paper": paper, "cpu": cpu}
+def cpu_hash() -> FieldsConfig:
+    """The cpu preset with a hash-grid geometry (2x64 MLP over a 16-level grid): fitted to the built-in
+    head's canonical surface for 60 s it reaches 5 deg face normal error where the cpu preset's
+    positional-encoding MLP reaches 17 (benchmarks/bench_hashgrid.py)."""
+    base = cpu()
+    base.name = "cpu-hash"
+    base.geometry = GeometryConfig(n_layers=2, hidden=64, feature_dim=32, n_freqs=0, encoding="hashgrid")
+    return base
+
+
+PRESETS = {"paper": paper, "cpu": cpu, "cpu-hash": cpu_hash}
 
 
 def preset(name: str, latent_dim: int = 0) -> FieldsConfig:

@@ -6,19 +6,31 @@ from dataclasses import asdict, dataclass
 from ..errors import ImavatarError, check_options
 
 
+INITS = ("template", "sphere")
+
+# options added after checkpoints were first written, with the values those runs had
+LEGACY = {"init": "sphere", "flame_distance_weight": 0.0, "lr_warmup": 0}
+
+
 @dataclass
 class TrainConfig:
     method: str = "imavatar"
     """imavatar, imavatar-unsup (no FLAME loss, the paper's 'Ours-'), a deformation baseline (cnet, fwdskin,
     bmorph, dnet) or nerface (a volume-rendered radiance field)"""
     preset: str = "cpu"
-    """network sizes: 'cpu' (small, for a laptop CPU) or 'paper' (the paper's sizes)"""
-    resolution: int = 64
-    """training images are resized to this many pixels"""
+    """network sizes: 'cpu' (small, for a laptop CPU), 'cpu-hash' (the same with a hash-grid geometry) or
+    'paper' (the paper's sizes)"""
+    resolution: int = 0
+    """training images are resized to this many pixels (0 = the dataset's own; rays per step are fixed,
+    so a finer image costs little more than loading it)"""
     rays: int = 2048
     """rays per training step (the authors' batch)"""
     lr: float = 5e-4
     """Adam learning rate (the paper uses 1e-4 over days; short CPU runs need more)"""
+    lr_warmup: int = 100
+    """steps over which the learning rate ramps up linearly: Adam's first steps move every weight by
+    the full rate and shift a fitted sdf by several mm at once, which the fast path's mesh seeds
+    cannot follow (0 = none)"""
     lr_half_life: int = 3000
     """steps after which the learning rate has halved (exponential decay)"""
     mask_weight: float = 2.0
@@ -38,6 +50,27 @@ class TrainConfig:
     volume_w_weight: float = 1.0
     """skinning weights at the random volume points follow the nearest template vertex's
     (keeps W sane off the surface, where wrong weights create ghost correspondences)"""
+    flame_distance_weight: float = 20.0
+    """weight of the FLAME distance term: squared distance (scaled units) from the traced canonical
+    points of hit rays inside the GT mask to the canonical template surface, summed and divided by all
+    rays (about half of a batch's rays are such hits, so 20 is ~10x their mean) (0 = off)"""
+    flame_distance_decay: float = 0.5
+    """the FLAME distance weight is multiplied by this at every milestone, letting detail beyond the
+    template emerge"""
+    flame_distance_every: int = 500
+    """steps between FLAME distance milestones"""
+    init: str = "template"
+    """'template': fit the canonical sdf to the morphable head's canonical surface and distill its E, P, W
+    into the deformation field before training (seconds); 'sphere': the paper's sphere start"""
+    init_geometry_steps: int = 200
+    """Adam steps of the template fit of the sdf"""
+    init_deformation_steps: int = 150
+    """Adam steps distilling the template's E, P, W into the deformation field"""
+    table_lr_factor: float = 10.0
+    """hash-grid geometries: the feature tables learn at this multiple of --lr"""
+    coarse_to_fine: int = 1000
+    """hash-grid geometries from a sphere: steps over which the finer levels open (a template start
+    fits every level at once and trains them all from step 0)"""
     eikonal_weight: float = 0.1
     """IDR's eikonal regulariser on random canonical points"""
     eikonal_points: int = 512
@@ -66,8 +99,9 @@ class TrainConfig:
 
     @classmethod
     def from_dict(cls, data: dict) -> "TrainConfig":
+        """A stored config; options it predates take the values that reproduce its run (LEGACY)."""
         check_options(cls, data, "training config")
-        return cls(**data)
+        return cls(**{**LEGACY, **data})
 
     def validate(self) -> None:
         if self.tracer not in ("fast", "dense"):
@@ -75,10 +109,24 @@ class TrainConfig:
         from .model_io import method_names
         if self.method not in method_names():
             raise ImavatarError(f"--method must be one of {list(method_names())}, got '{self.method}'")
-        if self.preset not in ("cpu", "paper"):
-            raise ImavatarError(f"--preset must be 'cpu' or 'paper', got '{self.preset}'")
-        for name in ("resolution", "rays", "val_every", "ckpt_every", "mesh_refresh_every"):
+        from ..fields.presets import PRESETS
+        if self.preset not in PRESETS:
+            raise ImavatarError(f"--preset must be one of {list(PRESETS)}, got '{self.preset}'")
+        if self.init not in INITS:
+            raise ImavatarError(f"--init must be one of {list(INITS)}, got '{self.init}'")
+        if self.resolution < 0:
+            raise ImavatarError(f"--resolution must be >= 1 (or 0 for the dataset's), got {self.resolution}")
+        for name in ("init_geometry_steps", "init_deformation_steps", "lr_warmup"):
+            if getattr(self, name) < 0:
+                raise ImavatarError(f"--{name.replace('_', '-')} must be >= 0, got {getattr(self, name)}")
+        if self.flame_distance_weight < 0 or not 0 < self.flame_distance_decay <= 1:
+            raise ImavatarError(f"--flame-distance-weight must be >= 0 and --flame-distance-decay in (0, 1], got "
+                                f"{self.flame_distance_weight} and {self.flame_distance_decay}")
+        for name in ("rays", "val_every", "ckpt_every", "mesh_refresh_every",
+                     "flame_distance_every"):
             if getattr(self, name) < 1:
                 raise ImavatarError(f"--{name.replace('_', '-')} must be >= 1, got {getattr(self, name)}")
+        if not self.table_lr_factor > 0:
+            raise ImavatarError(f"--table-lr-factor must be positive, got {self.table_lr_factor}")
         if not self.lr > 0:
             raise ImavatarError(f"--lr must be positive, got {self.lr}")

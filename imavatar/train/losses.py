@@ -51,3 +51,16 @@ def eikonal_loss(grad: Tensor) -> Tensor:
 def psnr(pred: Tensor, gt: Tensor) -> Tensor:
     mse = ((pred - gt) ** 2).mean()
     return -10 * torch.log10(mse.clamp_min(1e-12))
+
+
+def flame_distance_loss(squared_distance: Tensor, n_total: int) -> Tensor:
+    """The authors' FLAME distance term: squared distance of traced canonical surface points to the
+    canonical template, summed over the rays that count (their skin pixels; here hits inside the GT
+    mask) and normalised by all rays |P| like Eq. 11-13, so data-parallel ranks add up to the batch.
+    squared_distance: [n] of those rays' points (differentiable in the points)"""
+    return squared_distance.sum() / max(int(n_total), 1)
+
+
+def milestone_weight(weight: float, decay: float, every: int, step: int) -> float:
+    """weight * decay ** (number of milestones passed): the authors' milestone schedule."""
+    return weight * decay ** (step // every)

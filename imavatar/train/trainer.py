@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import os
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -35,6 +36,8 @@ from .guard import DivergenceGuard
 from .logger import ScalarLogger
 from .model_io import build_avatar, make_renderer
 from .pseudo_gt import NearestVertexLookup
+from .template_init import initialise_from_template, parameter_groups
+from .template_surface import TemplateSurface
 from .validation import save_validation_image
 
 CKPT_NAME = "ckpt.pt"
@@ -81,7 +84,9 @@ class Trainer:
 
         split = open_split(data_dir, "train")
         self.data_dir = str(data_dir)
-        self.dataset = FrameDataset(split, resolution=cfg.resolution, load_extras=False, progress=progress)
+        self.dataset = FrameDataset(split, resolution=cfg.resolution or None, load_extras=False, progress=progress)
+        if cfg.resolution == 0:  # the dataset's own; recorded so eval and resumes render at the same size
+            self.cfg = cfg = replace(cfg, resolution=int(self.dataset.output_size(0)[0]))
         if state is not None and "head" in state:
             self.spec, self.subject = HeadSpec.from_arrays(state["head"], str(self.ckpt_path)), subject
         else:
@@ -92,8 +97,15 @@ class Trainer:
         self.codes = FrameCodes(len(self.dataset), latent_dim, cfg.refine_pose).to(self.device)
         self.renderer = make_renderer(self.avatar, cfg.tracer, TracerConfig(mesh_refresh_every=cfg.mesh_refresh_every,
                                                                             mesh_resolution=cfg.mesh_resolution))
-        self.optimizer = torch.optim.Adam(self.trainable_parameters(), lr=cfg.lr)
+        groups = parameter_groups(self.avatar, cfg.table_lr_factor)
+        groups[0]["params"] += [p for p in self.codes.parameters() if p.requires_grad]  # one group as before
+        self.optimizer = torch.optim.Adam(groups, lr=cfg.lr)
         self.pseudo_gt = NearestVertexLookup.from_head(self.avatar.head, cfg.flame_max_distance)
+        self.surface_method = getattr(self.avatar, "training_losses", None) is None  # volumetric ones have no sdf
+        self.template = (TemplateSurface.from_head(self.avatar.head)
+                         if self.uses_flame_distance or (state is None and cfg.init == "template") else None)
+        if state is None and cfg.init == "template" and self.surface_method:
+            self._initialise_from_template()
         self.guard = DivergenceGuard()
         self.step = 0
         self.lr_scale = 1.0
@@ -114,6 +126,23 @@ class Trainer:
     @property
     def uses_flame_loss(self) -> bool:
         return self.cfg.flame_weight > 0 and self.cfg.method != "imavatar-unsup"
+
+    @property
+    def uses_flame_distance(self) -> bool:
+        return self.cfg.flame_distance_weight > 0 and self.cfg.method != "imavatar-unsup"
+
+    def _initialise_from_template(self) -> None:
+        """Fresh runs only (a resume loads the trained weights instead); the coarse mesh of the fast
+        path is built after it, from the fitted sdf."""
+        cfg = self.cfg
+        report = initialise_from_template(self.avatar, cfg.init_geometry_steps, cfg.init_deformation_steps, cfg.seed,
+                                          self.renderer.config.bounding_radius, self.template)
+        self.renderer.refresh_mesh()
+        geo, deform = report["geometry"], report["deformation"]
+        if self.progress:
+            tqdm.write(f"template init: sdf fitted in {geo['seconds']:.1f} s (normal error "
+                       f"{geo['normal_error_deg']:.1f} deg)" + (f", deformation field distilled in "
+                                                                f"{deform['seconds']:.1f} s" if deform else ""))
 
     def trainable_parameters(self) -> list:
         return [p for p in list(self.avatar.parameters()) + list(self.codes.parameters()) if p.requires_grad]
@@ -164,7 +193,15 @@ class Trainer:
 
     # ------------------------------------------------------------------ one step
     def learning_rate(self) -> float:
-        return self.cfg.lr * self.lr_scale * 0.5 ** (self.step / self.cfg.lr_half_life)
+        warmup = min(1.0, (self.step + 1) / self.cfg.lr_warmup) if self.cfg.lr_warmup else 1.0
+        return self.cfg.lr * self.lr_scale * warmup * 0.5 ** (self.step / self.cfg.lr_half_life)
+
+    def _set_geometry_progress(self) -> None:
+        """Coarse-to-fine of hash-grid geometries started from a sphere; all levels otherwise."""
+        geometry = getattr(self.avatar, "geometry", None)
+        if hasattr(geometry, "set_progress"):
+            ramp = self.cfg.init == "sphere" and self.cfg.coarse_to_fine > 0
+            geometry.set_progress(min(1.0, self.step / self.cfg.coarse_to_fine) if ramp else 1.0)
 
     def _batch(self, generator: torch.Generator):
         idx = int(torch.randint(len(self.dataset), (1,), generator=generator))
@@ -197,7 +234,7 @@ class Trainer:
         return terms
 
     def _surface_losses(self, out, gt_rgb, gt_mask, generator: torch.Generator) -> tuple[dict, torch.Tensor]:
-        """Eq. 11-14 (+ eikonal and volume skinning-weight terms) -> terms, total"""
+        """Eq. 11-14 (+ the authors' FLAME distance, eikonal and volume skinning-weight terms) -> terms, total"""
         cfg, dev = self.cfg, self.device
         hit = out.hit[0]
         inside = hit & gt_mask
@@ -216,6 +253,12 @@ class Trainer:
                 terms["flame"] = L.flame_loss(pred, gt, inside & near, hit.shape[0], cfg.flame_e, cfg.flame_p,
                                               cfg.flame_w)
             total = total + cfg.flame_weight * terms["flame"] * ray_share
+        if self.uses_flame_distance:
+            terms["flame_distance"] = L.flame_distance_loss(self.template.squared_distance(out.x_c[0][inside]),
+                                                               hit.shape[0])
+            weight = L.milestone_weight(cfg.flame_distance_weight, cfg.flame_distance_decay, cfg.flame_distance_every,
+                                        self.step)
+            total = total + weight * terms["flame_distance"] * ray_share
         if cfg.eikonal_weight > 0:
             r = self.renderer.config.bounding_radius
             pts = (torch.rand(cfg.eikonal_points, 3, generator=generator) * 2 - 1).to(dev) * r
@@ -234,7 +277,8 @@ class Trainer:
     def train_step(self) -> dict:
         generator = torch.Generator().manual_seed(self.cfg.seed * 1_000_003 + self.step)
         for group in self.optimizer.param_groups:
-            group["lr"] = self.learning_rate()
+            group["lr"] = self.learning_rate() * group.get("lr_factor", 1.0)
+        self._set_geometry_progress()
         rb, cond, rays = self._batch(generator)
         out = self.renderer(rays, cond)
         # ranks see different rays: refresh the coarse mesh early only together

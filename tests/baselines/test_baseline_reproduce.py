@@ -22,7 +22,7 @@ def test_reproduce_tiny_grid_writes_table_plot_grid_and_skips_finished_runs(tmp_
     argv = ["reproduce", "--subjects", "builtin:0..0", "--iters-per-run", "2", "--out", str(out),
             "--methods", "imavatar,cnet", "--res", "24", "--train-frames", "4", "--test-frames", "2",
             "--eval-frames", "1", "--rays", "96", "--mesh-resolution", "24", "--eval-mesh-res", "24",
-            "--device", "cpu", "--quiet"]
+            "--init", "sphere", "--device", "cpu", "--quiet"]
     assert main(argv) == 0
     table = json.loads((out / "table.json").read_text())
     assert [r["method"] for r in table["rows"]] == ["imavatar", "cnet"]

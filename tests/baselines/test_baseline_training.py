@@ -18,7 +18,8 @@ FLAME_VIA_TRAINER = {"cnet", "fwdskin", "bmorph"}
 
 def tiny(method: str, **kw) -> TrainConfig:
     base = dict(method=method, resolution=32, rays=128, val_every=1000, ckpt_every=1000, mesh_refresh_every=10,
-                mesh_resolution=24, eikonal_points=32, lr=1e-3)
+                mesh_resolution=24, eikonal_points=32, lr=1e-3,
+                init="sphere")  # the template start has its own tests (tests/train/test_template_init.py)
     if method not in FLAME_VIA_TRAINER:
         base["flame_weight"] = 0.0
     base.update(kw)

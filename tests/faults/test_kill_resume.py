@@ -14,7 +14,7 @@ from imavatar.train.config import TrainConfig
 from imavatar.train.trainer import Trainer
 
 FLAGS = dict(resolution=32, rays=128, ckpt_every=1, val_every=1000, mesh_refresh_every=4, mesh_resolution=32,
-             eikonal_points=32, lr=1e-3)
+             eikonal_points=32, lr=1e-3, init="sphere")
 ITERS = 40
 
 

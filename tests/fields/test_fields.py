@@ -1,3 +1,5 @@
+from dataclasses import replace
+
 import pytest
 import torch
 import torch.nn.functional as F
@@ -28,10 +30,12 @@ def test_softplus_matches_torch_and_keeps_gradient():
     assert (g_ours - g_ref).abs().max() < 1e-8
 
 
-@pytest.mark.parametrize("name", ["cpu", "paper"])
+@pytest.mark.parametrize("name", ["cpu", "paper", "hashgrid"])
 def test_geometry_starts_as_a_sphere(name):
     torch.manual_seed(0)
-    g = GeometryField(preset(name).geometry)
+    # the hash grid leaves the MLP's initial sphere untouched (its input columns start at zero)
+    cfg = replace(preset("cpu").geometry, encoding="hashgrid") if name == "hashgrid" else preset(name).geometry
+    g = GeometryField(cfg)
     dirs = torch.nn.functional.normalize(torch.randn(64, 3), dim=-1)
     r = torch.linspace(0, 1.2, 49)
     with torch.no_grad():

@@ -15,8 +15,9 @@ from checkpoint_faults import fill_disk
 
 
 def tiny_config(**kw) -> TrainConfig:
+    # the loop's own tests start from the sphere without warm-up or distance term (test_template_init.py has those)
     base = dict(resolution=32, rays=192, val_every=1000, ckpt_every=5, mesh_refresh_every=10,
-                mesh_resolution=40, eikonal_points=64, lr=1e-3)
+                mesh_resolution=40, eikonal_points=64, lr=1e-3, init="sphere", lr_warmup=0, flame_distance_weight=0.0)
     base.update(kw)
     return TrainConfig(**base)
 
@@ -108,7 +109,7 @@ def test_full_disk_during_training_stops_with_one_line_and_keeps_the_checkpoint(
 
     run = tmp_path / "run"
     argv = ["train", "--data", str(tiny_dataset), "--out", str(run), "--iters", "2", "--resolution", "32", "--rays", "128",
-            "--quiet"]
+            "--init", "sphere", "--quiet"]
     assert main(argv) == 0
     before = (run / "ckpt.pt").read_bytes()
     fill_disk(monkeypatch)  # every checkpoint write hits ENOSPC
@@ -136,7 +137,7 @@ def test_trained_checkpoints_open_weights_only_and_old_ones_when_trusted(tiny_da
     old = tmp_path / "old" / "ckpt.pt"
     old.parent.mkdir()
     _as_version_1(tmp_path / "run" / "ckpt.pt", old)
-    mesh = ["mesh", str(old), "--out", str(tmp_path / "m.ply")]
+    mesh = ["mesh", str(old), "--out", str(tmp_path / "m.ply"), "--res", "32"]
     assert main(mesh) == 2
     assert "--trust-checkpoint" in capsys.readouterr().err
     assert main(mesh + ["--trust-checkpoint"]) == 0 and (tmp_path / "m.ply").is_file()

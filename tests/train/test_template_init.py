@@ -1,0 +1,110 @@
+"""Template start and the FLAME distance term: the fit reaches the head, the term pulls towards it,
+and every init option trains, resumes and evaluates."""
+import pytest
+import torch
+
+from imavatar.morphable.head import MorphableHead
+from imavatar.morphable.subject import resolve_subject
+from imavatar.render.avatar import ImplicitAvatar
+from imavatar.train import losses as L
+from imavatar.train import trainer as trainer_module
+from imavatar.train.config import TrainConfig
+from imavatar.train.model_io import build_avatar, load_trained_avatar
+from imavatar.train.template_init import cpu_threads, fit_geometry, normal_error_deg
+from imavatar.train.template_surface import TemplateSurface
+from imavatar.train.trainer import Trainer
+
+from test_trainer import tiny_config
+
+
+@pytest.fixture(scope="module")
+def head():
+    return MorphableHead(resolve_subject("builtin:0"))
+
+
+@pytest.fixture(scope="module")
+def surface(head):
+    return TemplateSurface.from_head(head)
+
+
+def test_template_fit_reaches_the_canonical_surface_in_seconds(head, surface):
+    torch.manual_seed(0)
+    avatar = ImplicitAvatar.from_preset(head, "cpu")
+    before = normal_error_deg(avatar, surface)
+    with cpu_threads(1):  # as the trainer runs it
+        report = fit_geometry(avatar, surface, steps=100, generator=torch.Generator().manual_seed(0), batch=1024)
+    # measured: ~39 deg for the sphere, ~12.7 deg after these 100 steps (7 s on one core)
+    assert before > 30
+    assert report["normal_error_deg"] < 15, report
+
+
+def test_flame_distance_is_zero_on_the_template_and_pulls_towards_it(surface):
+    pts, normals, _, _ = surface.sample(256, torch.Generator().manual_seed(3))
+    on = surface.squared_distance(pts).sqrt()
+    assert float(on.max()) < 2e-3  # a fraction of a mm in FLAME units (scene = FLAME x 4)
+    off = 0.03
+    # keep the samples whose offset point is nearest to its own patch (not across the lips or an ear)
+    keep = (surface.squared_distance(pts + off * normals).sqrt() - off).abs() < 0.1 * off
+    assert keep.float().mean() > 0.8
+    pts, normals = pts[keep], normals[keep]
+    x = (pts + off * normals).requires_grad_(True)
+    loss = L.flame_distance_loss(surface.squared_distance(x), len(x))  # normalised by the rays: a mean here
+    assert float(loss.detach()) == pytest.approx(off ** 2, rel=0.15)
+    grad, = torch.autograd.grad(loss, x)
+    # analytic: d/dx mean(d^2) = 2 d n / N, pointing away from the surface (descent moves towards it)
+    # (a few points near creases are nearer a neighbouring patch, whose normal differs)
+    assert (torch.nn.functional.cosine_similarity(grad, normals, dim=-1) > 0.95).float().mean() > 0.95
+    assert grad.norm(dim=-1).median() == pytest.approx(2 * off / len(pts), rel=0.15)
+    # and a finite difference along the normal agrees with the gradient
+    h = 1e-3
+    with torch.no_grad():
+        x0 = x[:1].detach()
+        n0 = normals[:1]
+        fd = (surface.squared_distance(x0 + h * n0) - surface.squared_distance(x0 - h * n0)) / (2 * h)
+    assert float(fd) == pytest.approx(float((grad[0] * len(pts) * n0[0]).sum()), rel=0.05)
+
+
+@pytest.mark.parametrize("init, distance", [("template", 10.0), ("sphere", 0.0)])
+def test_every_init_trains_saves_resumes_and_evaluates(tiny_dataset, tmp_path, init, distance, monkeypatch):
+    from imavatar.eval.evaluate import evaluate
+
+    cfg = tiny_config(init=init, init_geometry_steps=20, init_deformation_steps=10, lr_warmup=3, resolution=0,
+                      flame_distance_weight=distance)
+    trainer = Trainer(tiny_dataset, tmp_path / "run", cfg, progress=False)
+    scalars = trainer.run(iters=3)
+    assert ("flame_distance" in scalars) == (cfg.flame_distance_weight > 0)
+    # a resume continues from the checkpoint and never fits the template again
+    monkeypatch.setattr(trainer_module, "initialise_from_template",
+                        lambda *a, **k: pytest.fail("resume re-ran the template init"))
+    resumed = Trainer(tiny_dataset, tmp_path / "run", resume=True, progress=False)
+    assert resumed.cfg == trainer.cfg and resumed.step == 3
+    resumed.run(iters=5)
+    trained = load_trained_avatar(tmp_path / "run" / "ckpt.pt")
+    assert trained.config["init"] == init and trained.config["resolution"] == 32  # 0 became the data's size
+    metrics = evaluate(trained, tiny_dataset, max_frames=1, mesh_resolution=32, progress=False)
+    assert metrics["frames"] == 1
+
+
+def test_sphere_init_keeps_the_papers_start(tiny_dataset, tmp_path):
+    trainer = Trainer(tiny_dataset, tmp_path / "run", tiny_config(init="sphere"), progress=False)
+    torch.manual_seed(0)
+    fresh = build_avatar(trainer.spec, "cpu")
+    for a, b in zip(trainer.avatar.parameters(), fresh.parameters()):
+        assert torch.equal(a, b)
+    assert trainer.renderer.mesh is None  # nothing was traced or fitted yet
+
+
+def test_checkpoints_without_the_new_options_keep_their_old_behaviour():
+    old = TrainConfig().to_dict()
+    for key in ("init", "flame_distance_weight", "lr_warmup"):
+        old.pop(key)
+    cfg = TrainConfig.from_dict(old)
+    assert (cfg.init, cfg.flame_distance_weight, cfg.lr_warmup) == ("sphere", 0.0, 0)
+    assert TrainConfig.from_dict(TrainConfig().to_dict()) == TrainConfig()
+
+
+def test_bad_init_is_one_clear_line():
+    from imavatar.errors import ImavatarError
+
+    with pytest.raises(ImavatarError, match="--init must be one of"):
+        TrainConfig(init="mesh").validate()
