@@ -1,12 +1,17 @@
-"""Quality against wall-clock training time on the default synthetic subject.
+"""Quality against wall-clock training time on the detailed default synthetic subject, per recipe.
 
-    python benchmarks/bench_quality.py [--minutes 20] [--every 2] [--res 128] [--json out.json]
+    python benchmarks/bench_quality.py [--minutes 20] [--every 2] [--recipes default,sphere] [--json out.json]
 
-Synthesises builtin:0 (128 px, 300 train + 60 test frames; cached in --data-dir), trains the
-`cpu` preset and, every --every minutes of training (evaluation time excluded), evaluates on
---eval-frames evenly spaced frames of the extrapolation test split. Prints a table, writes the
-curve as PNG (--plot) and the rows as JSON. Targets: face-interior PSNR >= 26 dB and normal
-error <= 10 degrees within 20 minutes (the paper: 28.75 dB, 5.9 degrees after ~2 GPU-days).
+Synthesises builtin:0 with detail the morphable head lacks (`synth --detail full`; 128 px, 300 train
++ 60 test frames; cached in --data-dir). For each recipe it trains from scratch and, every --every
+minutes of training (evaluation time excluded), evaluates --eval-frames evenly spaced frames of the
+extrapolation test split and --train-eval-frames training frames. The template-only floor (the
+morphable head itself posed with each frame's parameters, `imavatar eval builtin:0`) is printed
+beside, and drawn as a line: an avatar that does not beat it has learned nothing the template did
+not already know. Recipes: `default` (TrainConfig as shipped), `sphere` (the paper's start:
+sphere init, no FLAME distance term), `hash` (default with the cpu-hash preset), `sphere-hash`.
+Targets within 20 minutes: test face PSNR >= 26 dB, face normal error <= 10 deg and <= 0.7x the
+template's, keypoint error <= 0.3 px, training-frame PSNR >= 30 dB.
 """
 from __future__ import annotations
 
@@ -17,21 +22,46 @@ import sys
 import time
 from pathlib import Path
 
+RECIPES = {
+    "default": {},
+    "sphere": {"init": "sphere", "flame_distance_weight": 0.0},
+    "hash": {"preset": "cpu-hash"},
+    "sphere-hash": {"preset": "cpu-hash", "init": "sphere", "flame_distance_weight": 0.0},
+}
+COLUMNS = ("face_psnr", "face_ssim", "normal_error_deg", "keypoint_error_px", "chamfer", "train_face_psnr")
+
+
+def _row(m: dict, train: dict | None) -> dict:
+    return {"face_psnr": m["face"]["psnr"], "face_ssim": m["face"]["ssim"], "normal_error_deg": m["normal_error_deg"],
+            "keypoint_error_px": m["keypoint_error_px"], "chamfer": m["chamfer"],
+            "train_face_psnr": train["face"]["psnr"] if train else None}
+
+
+def _fmt(v, spec: str) -> str:
+    return format(v, spec) if isinstance(v, (int, float)) else "-"
+
 
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--minutes", type=float, default=20.0)
     p.add_argument("--every", type=float, default=2.0)
-    p.add_argument("--res", type=int, default=128, help="training and evaluation resolution")
+    p.add_argument("--recipes", default="default,sphere", help=f"comma list of {list(RECIPES)}")
+    p.add_argument("--subject", default="builtin:0")
     p.add_argument("--eval-frames", type=int, default=12)
-    p.add_argument("--data-dir", default="benchmarks/_data/quality")
+    p.add_argument("--train-eval-frames", type=int, default=4)
+    p.add_argument("--data-dir", default="benchmarks/_data/quality_detail")
     p.add_argument("--run-dir", default="benchmarks/_data/quality_run")
     p.add_argument("--plot", default="benchmarks/quality_curve.png")
     p.add_argument("--json")
     args = p.parse_args()
+    recipes = [r.strip() for r in args.recipes.split(",") if r.strip()]
+    unknown = [r for r in recipes if r not in RECIPES]
+    if unknown:
+        p.error(f"unknown recipe(s) {unknown}; expected some of {list(RECIPES)}")
 
     from imavatar.data.synth import SynthConfig, generate
     from imavatar.eval.evaluate import evaluate
+    from imavatar.eval.template import evaluate_template
     from imavatar.morphable.subject import resolve_subject
     from imavatar.train.config import TrainConfig
     from imavatar.train.model_io import load_trained_avatar
@@ -39,45 +69,69 @@ def main() -> int:
 
     data = Path(args.data_dir)
     if not (data / "test" / "flame_params.json").is_file():
-        generate(data, resolve_subject("builtin:0"), SynthConfig(resolution=128), overwrite=True)
-    shutil.rmtree(args.run_dir, ignore_errors=True)
-    trainer = Trainer(data, args.run_dir, TrainConfig(resolution=args.res, val_every=10**9, ckpt_every=10**9))
-    rows, trained_s = [], 0.0
-    while trained_s < args.minutes * 60 - 1:
-        t0 = time.perf_counter()
-        trainer.run(minutes=min(args.every, args.minutes - trained_s / 60))
-        trained_s += time.perf_counter() - t0
-        m = evaluate(load_trained_avatar(trainer.ckpt_path), data, "test", args.res, max_frames=args.eval_frames,
-                     progress=False)
-        row = {"minutes": trained_s / 60, "step": trainer.step, "face_psnr": m["face"]["psnr"],
-               "face_ssim": m["face"]["ssim"], "mask_psnr": m["mask"]["psnr"],
-               "normal_error_deg": m["normal_error_deg"], "keypoint_error_px": m["keypoint_error_px"],
-               "chamfer": m["chamfer"]}
-        rows.append(row)
-        print(json.dumps(row), file=sys.stderr)
-    print(f"{'min':>6} {'step':>6} {'face PSNR':>10} {'SSIM':>6} {'normal deg':>11} {'kp px':>7} {'chamfer':>8}")
-    for r in rows:
-        print(f"{r['minutes']:>6.1f} {r['step']:>6} {r['face_psnr']:>10.2f} {r['face_ssim']:>6.3f} "
-              f"{r['normal_error_deg']:>11.2f} {r['keypoint_error_px']:>7.2f} {r['chamfer']:>8.4f}")
-    _plot(rows, args.plot)
+        generate(data, resolve_subject(args.subject), SynthConfig(resolution=128, detail="full"), overwrite=True)
+    spec = resolve_subject(args.subject)
+    floor = _row(evaluate_template(spec, data, "test", max_frames=args.eval_frames, progress=False),
+                 evaluate_template(spec, data, "train", max_frames=args.train_eval_frames, progress=False))
+    print("template only: " + json.dumps(floor), file=sys.stderr)
+
+    curves = {}
+    for name in recipes:
+        run_dir = Path(args.run_dir) / name
+        shutil.rmtree(run_dir, ignore_errors=True)
+        t_start = time.perf_counter()
+        trainer = Trainer(data, run_dir, TrainConfig(val_every=10**9, ckpt_every=10**9, **RECIPES[name]))
+        init_s = time.perf_counter() - t_start  # template fit and distillation (the template recipes)
+        rows, trained_s = [], 0.0
+        while trained_s < args.minutes * 60 - 1:
+            t0, s0 = time.perf_counter(), trainer.step
+            trainer.run(minutes=min(args.every, args.minutes - trained_s / 60))
+            dt = time.perf_counter() - t0
+            trained_s += dt
+            trained = load_trained_avatar(trainer.ckpt_path)
+            m = evaluate(trained, data, "test", max_frames=args.eval_frames, progress=False)
+            mt = evaluate(trained, data, "train", max_frames=args.train_eval_frames, progress=False)
+            row = {"minutes": (trained_s + init_s) / 60, "step": trainer.step,
+                   "steps_per_s": (trainer.step - s0) / dt, **_row(m, mt)}
+            rows.append(row)
+            print(f"{name}: " + json.dumps(row), file=sys.stderr)
+        curves[name] = {"init_s": init_s, "config": RECIPES[name], "rows": rows}
+
+    print(f"{'recipe':>12} {'min':>5} {'step':>6} {'steps/s':>7} {'face PSNR':>9} {'SSIM':>6} {'normal deg':>10} "
+          f"{'kp px':>6} {'chamfer':>8} {'train PSNR':>10}")
+    print(f"{'template':>12} {'-':>5} {'-':>6} {'-':>7} {_fmt(floor['face_psnr'], '9.2f')} "
+          f"{_fmt(floor['face_ssim'], '6.3f')} {_fmt(floor['normal_error_deg'], '10.2f')} "
+          f"{_fmt(floor['keypoint_error_px'], '6.2f')} {_fmt(floor['chamfer'], '8.4f')} "
+          f"{_fmt(floor['train_face_psnr'], '10.2f')}")
+    for name, c in curves.items():
+        for r in c["rows"]:
+            print(f"{name:>12} {r['minutes']:>5.1f} {r['step']:>6} {r['steps_per_s']:>7.2f} {_fmt(r['face_psnr'], '9.2f')} "
+                  f"{_fmt(r['face_ssim'], '6.3f')} {_fmt(r['normal_error_deg'], '10.2f')} "
+                  f"{_fmt(r['keypoint_error_px'], '6.2f')} {_fmt(r['chamfer'], '8.4f')} "
+                  f"{_fmt(r['train_face_psnr'], '10.2f')}")
+    _plot(curves, floor, args.plot)
     if args.json:
-        Path(args.json).write_text(json.dumps({"rows": rows, "res": args.res}, indent=2))
+        Path(args.json).write_text(json.dumps({"template": floor, "recipes": curves, "subject": args.subject},
+                                              indent=2))
     return 0
 
 
-def _plot(rows: list, path: str) -> None:
+def _plot(curves: dict, floor: dict, path: str) -> None:
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    t = [r["minutes"] for r in rows]
-    fig, ax = plt.subplots(1, 2, figsize=(9, 3.2))
-    ax[0].plot(t, [r["face_psnr"] for r in rows], "o-")
-    ax[0].axhline(26, ls="--", c="gray")
-    ax[0].set(xlabel="training minutes (2-core CPU)", ylabel="face PSNR (dB)", title="test split (extrapolation)")
-    ax[1].plot(t, [r["normal_error_deg"] for r in rows], "o-", c="C1")
-    ax[1].axhline(10, ls="--", c="gray")
-    ax[1].set(xlabel="training minutes (2-core CPU)", ylabel="normal error (deg)")
+    fig, ax = plt.subplots(1, 2, figsize=(9, 3.4))
+    for key, axis, target, label in (("face_psnr", ax[0], 26, "face PSNR (dB)"),
+                                     ("normal_error_deg", ax[1], 10, "face normal error (deg)")):
+        for name, c in curves.items():
+            axis.plot([r["minutes"] for r in c["rows"]], [r[key] for r in c["rows"]], "o-", label=name)
+        if floor[key] is not None:
+            axis.axhline(floor[key], ls=":", c="k", label="template only")
+        axis.axhline(target, ls="--", c="gray", label="target")
+        axis.set(xlabel="training minutes (2-core CPU, init included)", ylabel=label)
+    ax[0].set_title("test split (extrapolation)")
+    ax[1].legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
 

@@ -57,8 +57,10 @@ class TrainConfig:
     flame_distance_decay: float = 0.5
     """the FLAME distance weight is multiplied by this at every milestone, letting detail beyond the
     template emerge"""
-    flame_distance_every: int = 500
-    """steps between FLAME distance milestones"""
+    flame_distance_every: int = 2000
+    """steps between FLAME distance milestones (halving every 500 steps let the surface drift from
+    the template faster than photometric detail grew: 30 deg test normal error after a 10-minute
+    demo against 21 deg after 3 minutes)"""
     init: str = "template"
     """'template': fit the canonical sdf to the morphable head's canonical surface and distill its E, P, W
     into the deformation field before training (seconds); 'sphere': the paper's sphere start"""
