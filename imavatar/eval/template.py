@@ -18,7 +18,7 @@ from ..data.camera import project
 from ..data.raster import MeshRasterizer
 from ..morphable.head import MorphableHead
 from ..morphable.spec import HeadSpec
-from .evaluate import FramePrediction, evaluate_predictions, open_eval_split
+from .evaluate import FramePrediction, evaluate_predictions, keypoint_note, open_eval_split
 
 SUPERSAMPLE = 3  # as the synthetic generator renders: the same head gives the same pixels
 
@@ -61,7 +61,7 @@ def evaluate_template(spec: HeadSpec, data_dir: str | Path, split: str = "test",
     sp, ds = open_eval_split(data_dir, split, resolution, max_frames, progress)
     predictor = TemplatePredictor(spec)
     try:
-        note = None if spec.has_landmarks else spec.missing_landmarks("the keypoint error")
-        return evaluate_predictions(predictor, sp, ds, split, image_dir, progress, n_bins, keypoint_note=note)
+        return evaluate_predictions(predictor, sp, ds, split, image_dir, progress, n_bins,
+                                    keypoint_note=keypoint_note(predictor))
     finally:
         predictor.close()
