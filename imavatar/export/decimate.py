@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 from ..errors import ImavatarError
-from ..morphable.builtin_decimate import decimate
+from ..morphable.builtin.decimate import decimate
 
 
 def decimate_to(vertices: np.ndarray, faces: np.ndarray, target_faces: int, rounds: int = 3) -> tuple[np.ndarray, np.ndarray]:

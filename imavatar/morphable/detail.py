@@ -23,8 +23,8 @@ from torch import Tensor, nn
 
 from ..errors import ImavatarError
 from . import detail_fields as df
-from .builtin_mesh import vertex_normals
-from .builtin_regions import smoothstep
+from .builtin.mesh import vertex_normals
+from .builtin.regions import smoothstep
 from .head import FLAME_SCALE, HeadOutput, MorphableHead
 from .spec import HeadSpec
 from .subdivide import subdivide

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .builtin_regions import falloff, smoothstep
+from .builtin.regions import falloff, smoothstep
 
 MM = 1e-3  # heights are drawn in millimetres, fields are in metres
 IDENTITY_MM = {"nose": (2.0, 4.0), "bridge": (0.5, 2.5), "cheekbones": (2.0, 3.5), "chin": (2.5, 4.5),

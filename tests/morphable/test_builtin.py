@@ -5,13 +5,14 @@ import torch
 
 from imavatar.errors import ImavatarError
 from imavatar.morphable import JOINT_NAMES, MorphableHead, N_EXPR
-from imavatar.morphable.builtin import _build, build_builtin_head
-from imavatar.morphable.builtin_anatomy import anatomy_for
-from imavatar.morphable.builtin_decimate import unique_edges
-from imavatar.morphable.builtin_expressions import EXPRESSION_NAMES, energies, vertex_areas
-from imavatar.morphable.builtin_landmarks import MIRROR, closest_on_triangles
-from imavatar.morphable.builtin_sdf import Step, ellipsoid, evaluate, sphere
-from imavatar.morphable.builtin_shape import HeadShape
+from imavatar.morphable.builtin import build_builtin_head
+from imavatar.morphable.builtin.anatomy import anatomy_for
+from imavatar.morphable.builtin.assemble import _build
+from imavatar.morphable.builtin.decimate import unique_edges
+from imavatar.morphable.builtin.expressions import EXPRESSION_NAMES, energies, vertex_areas
+from imavatar.morphable.builtin.landmarks import MIRROR, closest_on_triangles
+from imavatar.morphable.builtin.sdf import Step, ellipsoid, evaluate, sphere
+from imavatar.morphable.builtin.skin import HeadShape
 
 JAW, EYE_L, EYE_R = (JOINT_NAMES.index(n) for n in ("jaw", "eye_l", "eye_r"))
 
@@ -299,8 +300,8 @@ def test_culled_csg_matches_full_evaluation_near_the_surface():
 
 # ------------------------------------------------------------- meshing pipeline
 def _sphere_mesh(radius=0.05, target=None):
-    from imavatar.morphable.builtin_grid import Fisheye
-    from imavatar.morphable.builtin_mesh import mesh_sdf
+    from imavatar.morphable.builtin.grid import Fisheye
+    from imavatar.morphable.builtin.mesh import mesh_sdf
 
     warp = Fisheye(center=(0.01, 0.0, 0.0), radii=(0.03, 0.03, 0.03), fine=0.002, coarse=0.005)
     sdf = lambda p: sphere(p, (0.0, 0.0, 0.0), radius)  # noqa: E731
@@ -308,7 +309,7 @@ def _sphere_mesh(radius=0.05, target=None):
 
 
 def test_fisheye_is_one_to_one_and_narrow_band_matches_full_sampling():
-    from imavatar.morphable.builtin_grid import Fisheye, grid_axes, sample_full, sample_narrow_band
+    from imavatar.morphable.builtin.grid import Fisheye, grid_axes, sample_full, sample_narrow_band
 
     warp = Fisheye(center=(0.0, -0.02, 0.02), radii=(0.05, 0.05, 0.05), fine=0.002, coarse=0.008)
     q = np.random.default_rng(1).uniform(-40, 40, (500, 3))
@@ -324,7 +325,7 @@ def test_fisheye_is_one_to_one_and_narrow_band_matches_full_sampling():
 
 
 def test_decimation_keeps_a_clean_closed_surface():
-    from imavatar.morphable.builtin_mesh import signed_volume
+    from imavatar.morphable.builtin.mesh import signed_volume
 
     dense_v, dense_f = _sphere_mesh()
     target = lambda p: np.where(p[:, 0] > 0, 0.004, 0.009)  # noqa: E731 - finer on one half

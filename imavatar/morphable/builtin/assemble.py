@@ -1,20 +1,4 @@
-"""The built-in procedural head: a FLAME-structured morphable head made by our own code.
-
-FLAME itself may not be redistributed, so demos, tests, synthetic data and the
-viewer use this head by default. `build_builtin_head(k)` gives subject k
-(k = 0 is the default face; every k >= 0 is a different, deterministic person):
-
-1. anatomy (builtin_anatomy): proportions and colours of subject k;
-2. skin (builtin_shape, builtin_mesh, builtin_decimate): a smooth SDF of skull,
-   face, jaw, nose, lips, ears and neck with carved eye openings and a mouth slit,
-   meshed by marching cubes and decimated towards anatomical edge lengths; two
-   eyeball spheres (builtin_surface);
-3. rig (builtin_rig): smooth skinning weights, joint regressor, pose correctives;
-4. 50 expression components (builtin_expressions), landmarks (builtin_landmarks),
-   colours (builtin_appearance).
-
-Everything is in metres, FLAME rest pose, face looking +z, y up, subject's left at +x.
-"""
+"""Assembling subject k of the built-in head: mesh, rig, expressions, landmarks, colours."""
 from __future__ import annotations
 
 from dataclasses import fields, replace
@@ -22,15 +6,15 @@ from functools import lru_cache
 
 import numpy as np
 
-from ..errors import ImavatarError
-from .builtin_anatomy import anatomy_for
-from .builtin_appearance import vertex_colors
-from .builtin_expressions import expression_dirs
-from .builtin_landmarks import embed_landmarks
-from .builtin_mesh import vertex_normals
-from .builtin_rig import joint_regressor, pose_correctives, skinning_weights
-from .builtin_surface import build_surface
-from .spec import HeadSpec
+from ...errors import ImavatarError
+from ..spec import HeadSpec
+from .anatomy import anatomy_for
+from .appearance import vertex_colors
+from .expressions import expression_dirs
+from .landmarks import embed_landmarks
+from .mesh import vertex_normals
+from .rig import joint_regressor, pose_correctives, skinning_weights
+from .surface import build_surface
 
 
 def build_builtin_head(k: int = 0) -> HeadSpec:

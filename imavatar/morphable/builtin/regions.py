@@ -7,9 +7,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from .builtin_anatomy import Anatomy
-from .builtin_sdf import norm
-from .builtin_shape import SLIT_BACK, eye_angles, eye_frame, mouth_local
+from .anatomy import Anatomy
+from .sdf import norm
+from .skin import SLIT_BACK, eye_angles, eye_frame, mouth_local
 
 
 def smoothstep(e0: float, e1: float, x: np.ndarray) -> np.ndarray:

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.ndimage import map_coordinates
 
-from .builtin_sdf import norm
+from .sdf import norm
 
 
 def _smoothstep(t: np.ndarray) -> np.ndarray:

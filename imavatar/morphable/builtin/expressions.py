@@ -12,12 +12,12 @@ from typing import Callable
 
 import numpy as np
 
-from .builtin_anatomy import Anatomy
-from .builtin_regions import (
+from ..spec import N_EXPR
+from .anatomy import Anatomy
+from .regions import (
     brow_point, falloff, lid_rotation, lower_lid, lower_side, mouth_center, mouth_corner, upper_lid,
 )
-from .builtin_surface import SKIN, Surface
-from .spec import N_EXPR
+from .surface import SKIN, Surface
 
 
 @dataclass

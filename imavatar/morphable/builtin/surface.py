@@ -5,9 +5,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .builtin_anatomy import Anatomy
-from .builtin_mesh import mesh_sdf, signed_volume
-from .builtin_shape import HeadShape, edge_target, eye_frame, head_box, head_warp
+from .anatomy import Anatomy
+from .mesh import mesh_sdf, signed_volume
+from .skin import HeadShape, edge_target, eye_frame, head_box, head_warp
 
 SKIN, EYE_L, EYE_R = 0, 1, 2
 

@@ -8,9 +8,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from .builtin_anatomy import Anatomy, mirror
-from .builtin_grid import Fisheye
-from .builtin_sdf import (
+from .anatomy import Anatomy, mirror
+from .grid import Fisheye
+from .sdf import (
     Step, ball_bounds, disc, ellipsoid, ellipsoid_bounds, evaluate, merge_bounds, norm, rot_x, rot_y, rot_z,
     round_cone, rounded_box, smax, smin, sphere, to_local,
 )
@@ -132,7 +132,7 @@ def _paired(make, *anchors) -> list[Step]:
 
 
 def head_program(a: Anatomy) -> tuple:
-    """The skin as a CSG program: (base shape, steps). See builtin_sdf.evaluate."""
+    """The skin as a CSG program: (base shape, steps). See sdf.evaluate."""
     skull_c, skull_r = np.asarray(a.skull_center), np.asarray(a.skull_radii)
     base = lambda p: ellipsoid(p, skull_c, skull_r)  # noqa: E731
     # wide blends first: they set how far every later step must be evaluated (see evaluate)

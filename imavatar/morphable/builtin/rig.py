@@ -3,12 +3,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from .builtin_anatomy import Anatomy
-from .builtin_regions import falloff, head_share, jaw_region, lid_rotation, lower_side, smoothstep, upper_lid
-from .builtin_sdf import norm
-from .builtin_shape import eye_frame
-from .builtin_surface import EYE_L, EYE_R, SKIN, Surface
-from .spec import JOINT_NAMES, N_JOINTS, N_POSE_FEATURES
+from ..spec import JOINT_NAMES, N_JOINTS, N_POSE_FEATURES
+from .anatomy import Anatomy
+from .regions import falloff, head_share, jaw_region, lid_rotation, lower_side, smoothstep, upper_lid
+from .sdf import norm
+from .skin import eye_frame
+from .surface import EYE_L, EYE_R, SKIN, Surface
 
 GLOBAL, NECK, JAW, EYE_L_J, EYE_R_J = (JOINT_NAMES.index(n) for n in ("global", "neck", "jaw", "eye_l", "eye_r"))
 

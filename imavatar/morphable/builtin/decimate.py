@@ -16,7 +16,7 @@ from typing import Callable
 import numpy as np
 from scipy.sparse import coo_matrix
 
-from .builtin_sdf import norm
+from .sdf import norm
 
 Field = Callable[[np.ndarray], np.ndarray]  # [N, 3] -> [N]
 

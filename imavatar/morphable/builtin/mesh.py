@@ -1,7 +1,7 @@
 """Meshing a signed-distance field: marching cubes, cleanup, decimation, relaxation.
 
-Marching cubes runs on the warped grid (builtin_grid); the largest component is
-kept; edge-collapse decimation (builtin_decimate) thins the mesh towards a
+Marching cubes runs on the warped grid (grid.py); the largest component is
+kept; edge-collapse decimation (decimate.py) thins the mesh towards a
 target edge length field; a tangential relaxation evens out the triangles and
 puts every vertex back on the exact zero level set.
 """
@@ -12,9 +12,9 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 from skimage.measure import marching_cubes
 
-from .builtin_decimate import decimate
-from .builtin_grid import Fisheye, grid_axes, sample_narrow_band
-from .builtin_sdf import norm, value_and_gradient
+from .decimate import decimate
+from .grid import Fisheye, grid_axes, sample_narrow_band
+from .sdf import norm, value_and_gradient
 
 
 def largest_component(verts: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -10,11 +10,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from .builtin_anatomy import Anatomy
-from .builtin_regions import brow_point, mouth_corner, vermilion_heights
-from .builtin_shape import eye_frame
-from .builtin_surface import SKIN, Surface
-from .spec import N_LANDMARKS
+from ..spec import N_LANDMARKS
+from .anatomy import Anatomy
+from .regions import brow_point, mouth_corner, vermilion_heights
+from .skin import eye_frame
+from .surface import SKIN, Surface
 
 # iBUG-68 mirror pairs (the landmark on the other side of the face)
 MIRROR = np.array(

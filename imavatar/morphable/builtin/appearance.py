@@ -9,11 +9,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from .builtin_anatomy import Anatomy
-from .builtin_regions import brow_point, falloff, smoothstep, vermilion_heights
-from .builtin_sdf import ellipsoid
-from .builtin_shape import SLIT_BACK, ear_frame, mouth_local
-from .builtin_surface import EYE_L, EYE_R, SKIN, Surface
+from .anatomy import Anatomy
+from .regions import brow_point, falloff, smoothstep, vermilion_heights
+from .sdf import ellipsoid
+from .skin import SLIT_BACK, ear_frame, mouth_local
+from .surface import EYE_L, EYE_R, SKIN, Surface
 
 IRIS_ANGLE = np.radians(29.5)  # half-angle of the iris seen from the eyeball centre
 PUPIL_ANGLE = np.radians(8.2)
