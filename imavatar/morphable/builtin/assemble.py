@@ -14,7 +14,7 @@ from .expressions import expression_dirs
 from .landmarks import embed_landmarks
 from .mesh import vertex_normals
 from .rig import joint_regressor, pose_correctives, skinning_weights
-from .surface import build_surface
+from .surface import subject_surface
 
 
 def build_builtin_head(k: int = 0) -> HeadSpec:
@@ -33,7 +33,7 @@ def build_builtin_head(k: int = 0) -> HeadSpec:
 @lru_cache(maxsize=16)
 def _build(k: int) -> HeadSpec:
     a = anatomy_for(k)
-    s = build_surface(a)
+    s = subject_surface(k)
     normals = vertex_normals(s.verts, s.faces)
     lmk_faces, lmk_bary = embed_landmarks(s, a)
     f32 = lambda x: np.ascontiguousarray(x, dtype=np.float32)  # noqa: E731

@@ -58,9 +58,14 @@ def vertex_adjacency(n: int, faces: np.ndarray):
     return (A.multiply(1.0 / np.maximum(deg, 1)[:, None])).tocsr()
 
 
-def relax(sdf, verts: np.ndarray, faces: np.ndarray, iterations: int = 3, step: float = 0.5) -> np.ndarray:
+def relax(sdf, verts: np.ndarray, faces: np.ndarray, iterations: int = 3, step: float = 0.5,
+          offsets: np.ndarray | None = None) -> np.ndarray:
     """Even out triangles: project onto the level set, then move each vertex towards the mean
-    of its neighbours within the tangent plane; repeat, and end on the surface."""
+    of its neighbours within the tangent plane; repeat, and end on the surface.
+
+    offsets [V, 3]: where each vertex should sit relative to its neighbours' mean (mean - vertex);
+    None: at the mean. Registration keeps the reference mesh's own triangle layout this way.
+    """
     A = vertex_adjacency(len(verts), faces)
     x = verts.copy()
     for _ in range(iterations):
@@ -68,6 +73,8 @@ def relax(sdf, verts: np.ndarray, faces: np.ndarray, iterations: int = 3, step: 
         x -= (f / np.maximum((g * g).sum(-1), 1e-12))[:, None] * g
         n = g / np.maximum(norm(g), 1e-12)[:, None]
         move = A @ x - x
+        if offsets is not None:
+            move -= offsets
         move -= (move * n).sum(-1, keepdims=True) * n  # stay on the tangent plane
         x += step * move
     return project_to_surface(sdf, x)

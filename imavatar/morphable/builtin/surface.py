@@ -2,10 +2,11 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
-from .anatomy import Anatomy
+from .anatomy import Anatomy, anatomy_for
 from .mesh import mesh_sdf, signed_volume
 from .skin import HeadShape, edge_target, eye_frame, head_box, head_warp
 
@@ -46,8 +47,19 @@ def eyeball(center: np.ndarray, radius: float, n_lon: int = 18) -> tuple[np.ndar
     return verts, faces, angle
 
 
+@lru_cache(maxsize=4)
+def subject_surface(k: int) -> Surface:
+    """build_surface of subject k, once per process (shared: callers must not modify its arrays)."""
+    return build_surface(anatomy_for(k))
+
+
 def build_surface(a: Anatomy) -> Surface:
-    skin_v, skin_f = mesh_sdf(HeadShape(a), *head_box(a), head_warp(a), edge_target(a))
+    """Subject a's own mesh: its skin meshed from its sdf, and its two eyeballs."""
+    return with_eyeballs(a, *mesh_sdf(HeadShape(a), *head_box(a), head_warp(a), edge_target(a)))
+
+
+def with_eyeballs(a: Anatomy, skin_v: np.ndarray, skin_f: np.ndarray) -> Surface:
+    """Skin vertices [Vs, 3] and faces [Fs, 3], followed by the eyeballs of anatomy a (always the same topology)."""
     verts, faces, parts, angles = [skin_v], [skin_f], [np.full(len(skin_v), SKIN)], [np.zeros(len(skin_v))]
     offset = len(skin_v)
     for label, side in ((EYE_L, 1), (EYE_R, -1)):
