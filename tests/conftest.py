@@ -17,3 +17,19 @@ def tiny_dataset(tmp_path_factory):
     generate(out, resolve_subject("builtin:0"), SynthConfig(resolution=32, train_frames=12, test_frames=4),
              overwrite=True, progress=False)
     return out
+
+
+@pytest.fixture(scope="session", autouse=True)
+def small_identity_space(tmp_path_factory):
+    """The built-in identity space made of 8 subjects (7 components) in a cache of this session's own.
+
+    The real space registers 200 subjects (minutes, cached under the user's cache folder); the
+    tests check its mechanics, which do not depend on how many people it is made of.
+    """
+    from imavatar.morphable.builtin import cache, shape_space
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv(cache.ENV_VAR, str(tmp_path_factory.mktemp("imavatar_cache")))
+        mp.setattr(shape_space, "BUILD_SUBJECTS", range(1, 9))
+        mp.setattr(shape_space, "N_COMPONENTS", 7)
+        yield shape_space.builtin_shape_space

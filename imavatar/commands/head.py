@@ -4,7 +4,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-HELP = "write a posed morphable head (built-in subject or your FLAME model) as .ply, .obj or .glb"
+HELP = "write a posed morphable head (built-in subject, your FLAME model or a dataset's fitted head) as .ply, .obj or .glb"
 FORMATS = (".ply", ".obj", ".glb")
 
 
@@ -13,6 +13,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     src.add_argument("--subject", default=None, metavar="SUBJECT",
                      help="builtin:K (default builtin:0) or a FLAME model / head spec file (.pkl or .npz)")
     src.add_argument("--flame", default=None, metavar="PATH", help="your FLAME model (generic_model.pkl or .npz)")
+    src.add_argument("--data", default=None, metavar="DIR",
+                     help="the head a dataset records (its subject and fitted shape_params), as training builds it")
     parser.add_argument("--expression", action="append", default=[], metavar="INDEX=VALUE",
                         help="set expression coefficient INDEX (0-49); repeat for several")
     parser.add_argument("--pose", action="append", default=[], metavar="JOINT=X,Y,Z",
@@ -37,7 +39,12 @@ def run(args: argparse.Namespace) -> int:
         raise ImavatarError(f"--out {out}: expected a file ending in {', '.join(FORMATS)}")
     expression = parse_expression(args.expression)
     pose = parse_pose(args.pose, canonical_pose() if args.canonical_pose else None)
-    spec = resolve_subject(args.subject, args.flame)
+    if args.data is not None:
+        from ..data.locate import open_split
+        from ..train.trainer import training_subject
+        spec, _ = training_subject(open_split(args.data, "train"), None, None)
+    else:
+        spec = resolve_subject(args.subject, args.flame)
     head = MorphableHead(spec, scale=1.0 if args.no_scale else FLAME_SCALE)
     with torch.no_grad():
         verts = head(expression[None], pose[None]).vertices[0].numpy()

@@ -11,11 +11,14 @@ def add_arguments(parser) -> None:
     parser.add_argument("--out", required=True, metavar="DIR",
                         help="dataset folder (DIR/train, DIR/test, DIR/preview.png or .mp4)")
     group = parser.add_mutually_exclusive_group()
-    group.add_argument("--subject", default=None, metavar="builtin:K", help="built-in head K (default builtin:0)")
+    group.add_argument("--subject", default=None, metavar="builtin:K",
+                       help="builtin:space (default): the built-in identity space, its shape fitted to the video; "
+                            "builtin:K: the fixed built-in person K, no identity fitted")
     group.add_argument("--flame", default=None, metavar="generic_model.pkl",
                        help="your own FLAME model file: its shape is fitted to the video (train with the same --flame)")
     parser.add_argument("--shape-dims", type=int, default=None, metavar="N",
-                        help="FLAME shape components fitted with --flame (0..300, default 100; 0 keeps the mean shape)")
+                        help="shape components fitted: FLAME's 0..300 (default 100), the built-in space's 0..30 "
+                             "(default all); 0 keeps the mean shape")
     parser.add_argument("--fps", type=float, default=25.0, help="frames per second taken from the video")
     parser.add_argument("--res", type=int, default=256, help="crop size in pixels (square)")
     cam = parser.add_mutually_exclusive_group()
@@ -49,8 +52,9 @@ def _intrinsics(text: str):
 
 def run(args) -> int:
     from ..errors import ImavatarError
+    from ..morphable.builtin.shape_space import builtin_shape_space
     from ..morphable.flame import load_flame_shape_space
-    from ..morphable.subject import resolve_subject
+    from ..morphable.subject import SPACE_SUBJECT, resolve_subject
     from ..preprocess.pipeline import DEFAULT_FOCAL, PreprocessConfig, preprocess
 
     cfg = PreprocessConfig(fps=args.fps, resolution=args.res, focal=args.focal or DEFAULT_FOCAL,
@@ -59,15 +63,21 @@ def run(args) -> int:
     if args.iters is not None:
         cfg.tracking.iters = args.iters
     shape_dirs = None
+    subject = args.subject or SPACE_SUBJECT
     if args.flame:
         spec, shape_dirs = load_flame_shape_space(args.flame, 100 if args.shape_dims is None else args.shape_dims)
+        subject = f"flame:{os.path.abspath(args.flame)}"  # absolute, so `imavatar train` finds it from anywhere
+    elif subject == SPACE_SUBJECT:
+        space = builtin_shape_space()
+        dims = space.n_shape if args.shape_dims is None else args.shape_dims
+        if not 0 <= dims <= space.n_shape:
+            raise ImavatarError(f"--shape-dims: the built-in space has {space.n_shape} components, got {dims}")
+        spec, shape_dirs = space.head, space.shape_dirs[:, :dims]
     else:
         if args.shape_dims is not None:
-            raise ImavatarError("--shape-dims: only a FLAME model (--flame) has a shape space to fit; "
-                                "the built-in heads have none")
-        spec = resolve_subject(args.subject, None)
-    # an absolute path, so `imavatar train` finds the model from anywhere
-    subject = args.subject or (f"flame:{os.path.abspath(args.flame)}" if args.flame else "builtin:0")
+            raise ImavatarError(f"--shape-dims: {subject} is a fixed person; only {SPACE_SUBJECT} (the default) "
+                                "and a FLAME model (--flame) have a shape space to fit")
+        spec = resolve_subject(subject, None)
     s = preprocess(args.input, args.out, spec, cfg, mediapipe_python=args.mediapipe_python,
                    overwrite=args.overwrite, progress=not args.quiet, subject=subject, shape_dirs=shape_dirs)
     print(f"{s['kept']} of {s['frames']} frames have a face ({s['second_pass']} landmarked on the crop, "
@@ -86,4 +96,7 @@ def run(args) -> int:
         print(f"  preview: {path}")
     if args.flame:
         print(f"  train with: imavatar train --data {args.out} --out RUN --flame {args.flame}  (applies the fitted shape_params)")
+    elif subject == SPACE_SUBJECT:
+        print(f"  fitted head: imavatar head --data {args.out} --out head.ply; train with: imavatar train --data "
+              f"{args.out} --out RUN  (the dataset records {SPACE_SUBJECT} and its shape_params)")
     return 0

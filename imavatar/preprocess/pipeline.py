@@ -25,6 +25,7 @@ from ..errors import ImavatarError
 from ..morphable.flame import with_shape
 from ..morphable.head import MorphableHead
 from ..morphable.spec import HeadSpec
+from ..morphable.subject import SPACE_SUBJECT
 from .crop import crop_image
 from .detect import find_mediapipe_python
 from .masks import clean_mask
@@ -138,10 +139,12 @@ def shape_note(spec: HeadSpec, shape_dirs: np.ndarray | None, track: Track) -> s
     """One line on what was fitted of the identity."""
     if shape_dirs is None:
         return (f"head '{spec.name}' has no shape space: identity not fitted (proportions go into the "
-                "expressions; the head size is absorbed by the camera distance); --flame fits a FLAME shape")
+                f"expressions; the head size is absorbed by the camera distance); {SPACE_SUBJECT} (the default) "
+                "or --flame fits a shape")
+    kind = "built-in" if spec.name == SPACE_SUBJECT else "FLAME"
     if len(track.shape) == 0:
-        return f"FLAME shape not fitted (mean shape of '{spec.name}')"
-    return (f"fitted {len(track.shape)} FLAME shape components of '{spec.name}' "
+        return f"{kind} shape not fitted (mean shape of '{spec.name}')"
+    return (f"fitted {len(track.shape)} {kind} shape components of '{spec.name}' "
             f"(|beta| max {float(np.abs(track.shape).max()):.2f}); the overall head size is set by the prior")
 
 
@@ -151,7 +154,8 @@ def preprocess(source: str | Path, out: str | Path, spec: HeadSpec, cfg: Preproc
     """Run the whole pipeline; -> a summary (counts, dropped frame indices, fit error, paths, seconds).
 
     shape_dirs: [V, S, 3] identity components of `spec` (a FLAME model's, from
-    load_flame_shape_space) to fit one shape for the video; None: the identity stays fixed.
+    load_flame_shape_space, or the built-in space's, builtin_shape_space) to fit one shape for
+    the video; None: the identity stays fixed.
     """
     cfg = cfg or PreprocessConfig()
     if cfg.resolution < 32:

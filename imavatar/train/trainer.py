@@ -55,7 +55,7 @@ def training_subject(split, subject: str | None, flame: str | None) -> tuple[Hea
     if flame is not None:
         return load_flame(flame, shape_params=split.sequences[0].shape_params), f"flame:{flame}"
     subject = subject or recorded or DEFAULT_SUBJECT
-    return resolve_subject(subject), subject
+    return resolve_subject(subject, shape_params=split.sequences[0].shape_params), subject
 
 
 class Trainer:

@@ -42,8 +42,11 @@ def test_bad_shape_options(tmp_path, capsys):
 
     video = tmp_path / "v.mp4"
     write_video(video, [np.zeros((32, 32, 3), np.uint8)] * 2)
-    assert main(["preprocess", str(video), "--out", str(tmp_path / "o"), "--shape-dims", "5"]) == 2
-    assert "only a FLAME model" in capsys.readouterr().err
+    assert main(["preprocess", str(video), "--out", str(tmp_path / "o"), "--subject", "builtin:0",
+                 "--shape-dims", "5"]) == 2
+    assert "builtin:0 is a fixed person" in capsys.readouterr().err
+    assert main(["preprocess", str(video), "--out", str(tmp_path / "o"), "--shape-dims", "99"]) == 2
+    assert "the built-in space has 7 components, got 99" in capsys.readouterr().err
     assert main(["preprocess", str(video), "--out", str(tmp_path / "o"), "--flame", str(tmp_path / "no.pkl")]) == 2
     assert "FLAME model file not found" in capsys.readouterr().err
     assert not (tmp_path / "o").exists()
