@@ -143,7 +143,7 @@ def test_whole_command_on_a_short_video(tmp_path, synthetic, capsys):
     assert rc == 0
     printed = capsys.readouterr().out
     assert "95th percentile" in printed and "dropped 1 frame(s) without a face: 4" in printed
-    assert "no shape space" in printed  # the built-in head: identity not fitted, and the output says so
+    assert "fitted 7 built-in shape components of 'builtin:space'" in printed  # the default: identity fitted
     train = read_sequence(out / "train", check_images="full")
     test = read_sequence(out / "test", check_images="full")
     assert len(train) + len(test) == 9 and len(test) == 2  # frame 4 dropped; 0.32 s and 0.36 s are test
@@ -154,7 +154,9 @@ def test_whole_command_on_a_short_video(tmp_path, synthetic, capsys):
         assert np.abs(f.flame_keypoints).max() < 1 and f.flame_keypoints.shape == (70, 2)
         assert f.extra["fit_error_px"] < 6  # 128 px crops of a real face fitted with the built-in head
     assert all(f.extra["landmark_pass"] == 2 for f in train.frames + test.frames)  # landmarked on the crops
-    assert np.abs(train.shape_params).max() == 0 and len(train.shape_params) == 100
+    assert len(train.shape_params) == 100 and np.abs(train.shape_params[7:]).max() == 0
+    assert np.abs(train.shape_params[:7]).max() > 0.05
+    assert train.extra["preprocess"]["subject"] == "builtin:space"
     assert (out / "preview.png").is_file()
     reader = imageio.get_reader(out / "preview.mp4", format="FFMPEG")
     try:
@@ -166,6 +168,43 @@ def test_whole_command_on_a_short_video(tmp_path, synthetic, capsys):
     assert item is not None
     # the output is protected, and a second run needs --overwrite
     assert main(["preprocess", str(tmp_path / "me.mp4"), "--out", str(out), "--quiet"]) == 2
+
+
+@needs_mediapipe
+def test_builtin_shape_is_fitted_and_training_rebuilds_that_head(tmp_path, capsys):
+    """The default built-in head: its shape is fitted, the dataset records builtin:space and the
+    shape_params, and training (and `imavatar head --data`) build exactly the head that was fitted."""
+    import torch
+    import trimesh
+
+    from imavatar.cli import main
+    from imavatar.data.locate import open_split
+    from imavatar.morphable import FLAME_SCALE
+    from imavatar.morphable.builtin.shape_space import builtin_shape_space
+    from imavatar.morphable.head import MorphableHead
+    from imavatar.preprocess.tracking import LandmarkModel
+    from imavatar.train.trainer import training_subject
+
+    write_video(tmp_path / "me.mp4", astronaut_frames(6))
+    out = tmp_path / "data"
+    assert main(["preprocess", str(tmp_path / "me.mp4"), "--out", str(out), "--res", "128", "--iters", "150",
+                 "--quiet"]) == 0
+    assert "imavatar head --data" in capsys.readouterr().out
+    split = open_split(out, "train")
+    seq = split.sequences[0]
+    spec, name = training_subject(split, None, None)
+    assert name == "builtin:space"
+    space = builtin_shape_space()
+    E = torch.from_numpy(np.stack([f.expression for f in seq.frames])).float()
+    P = torch.from_numpy(np.stack([f.pose for f in seq.frames])).float()
+    beta = torch.from_numpy(seq.shape_params[:space.n_shape])
+    with torch.no_grad():
+        trained = MorphableHead(spec).float()(E, P).landmarks
+        fitted = LandmarkModel(MorphableHead(space.head).float(), space.shape_dirs)(E, P, beta)[:, :68]
+    torch.testing.assert_close(trained, fitted, atol=1e-5, rtol=0)
+    assert main(["head", "--data", str(out), "--out", str(tmp_path / "fitted.ply")]) == 0
+    mesh = trimesh.load(tmp_path / "fitted.ply", process=False, force="mesh")
+    np.testing.assert_allclose(np.asarray(mesh.vertices), spec.v_template * FLAME_SCALE, atol=1e-5)
 
 
 @needs_mediapipe

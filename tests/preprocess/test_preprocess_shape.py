@@ -8,6 +8,7 @@ from imavatar.data.camera import default_world_mat, intrinsics_matrix, project
 from imavatar.data.synth import synthetic_intrinsics
 from imavatar.data.trajectory import MotionConfig, extrapolation_trajectory
 from imavatar.errors import ImavatarError
+from imavatar.morphable.builtin import shape_space
 from imavatar.morphable.flame import load_flame, load_flame_shape_space, with_shape
 from imavatar.morphable.head import MorphableHead
 from imavatar.morphable.subject import resolve_subject
@@ -103,3 +104,35 @@ def test_fit_recovers_a_known_shape(space):
     off = fit_landmarks(model, obs[:4], K.numpy(), S, TrackingConfig(fit_shape=False, iters=20, iters_rigid=10),
                         progress=False)
     assert off.shape.shape == (0,)
+
+
+def test_fit_recovers_a_known_builtin_shape(small_identity_space):
+    """The built-in identity space (the session's 8-subject one): landmarks of registered subject 4
+    (inside that space) under 16 frames of strong expressions, 0.3 px noise, 256 px. Measured: 0.41 px
+    RMS (shape-free 0.63 px: the expressions absorb much of a 2 mm identity change), the shape's
+    effect on the rest-pose landmarks recovered to 21%, the template 0.37 mm from the truth (mean
+    head 1.93 mm). Tolerances: < 0.6 px and below the shape-free fit; 30%; a third of the mean's."""
+    space = small_identity_space()
+    truth_head = shape_space.registered_head(4)
+    beta = space.fit(truth_head.v_template).astype(np.float32)
+    head = MorphableHead(space.head).float()
+    model, plain = LandmarkModel(head, space.shape_dirs), LandmarkModel(head)
+    with torch.no_grad():
+        rest = head(*head.zeros(1)).vertices[0].numpy()
+    K = intrinsics_matrix(torch.from_numpy(synthetic_intrinsics(rest, 0.75)), S)
+    N = 16
+    expr, pose = extrapolation_trajectory(N, np.random.default_rng(0), MotionConfig())
+    E, P, B = torch.from_numpy(expr), torch.from_numpy(pose), torch.from_numpy(beta)
+    with torch.no_grad():
+        uv = project(model(E, P, B), default_world_mat().expand(N, 3, 4), K.expand(N, 3, 3)).numpy()
+    obs = uv + np.random.default_rng(1).normal(0, 0.3, uv.shape)
+    track = fit_landmarks(model, obs, K.numpy(), S, progress=False)
+    free = fit_landmarks(plain, obs, K.numpy(), S, progress=False)
+    assert track.error_px.mean() < 0.6 and track.error_px.mean() < free.error_px.mean()
+    zero_e, zero_p = torch.zeros(1, 50), torch.zeros(1, 15)
+    with torch.no_grad():
+        effect = lambda b: (model(zero_e, zero_p, torch.as_tensor(b)) - model(zero_e, zero_p))[0, :68]  # noqa: E731
+        truth, fitted = effect(beta), effect(track.shape)
+    err = lambda v: float(np.linalg.norm(v - truth_head.v_template, axis=1).mean())  # noqa: E731
+    assert float((fitted - truth).norm(dim=-1).mean()) < 0.3 * float(truth.norm(dim=-1).mean())
+    assert err(space.shaped(track.shape).v_template) < err(space.head.v_template) / 3
