@@ -52,7 +52,7 @@ def _intrinsics(text: str):
 
 def run(args) -> int:
     from ..errors import ImavatarError
-    from ..morphable.builtin.shape_space import builtin_shape_space
+    from ..morphable.builtin.shape_space import FIT_PRIOR, builtin_shape_space
     from ..morphable.flame import load_flame_shape_space
     from ..morphable.subject import SPACE_SUBJECT, resolve_subject
     from ..preprocess.pipeline import DEFAULT_FOCAL, PreprocessConfig, preprocess
@@ -73,6 +73,7 @@ def run(args) -> int:
         if not 0 <= dims <= space.n_shape:
             raise ImavatarError(f"--shape-dims: the built-in space has {space.n_shape} components, got {dims}")
         spec, shape_dirs = space.head, space.shape_dirs[:, :dims]
+        cfg.tracking.shape_prior = FIT_PRIOR
     else:
         if args.shape_dims is not None:
             raise ImavatarError(f"--shape-dims: {subject} is a fixed person; only {SPACE_SUBJECT} (the default) "

@@ -19,6 +19,26 @@ S = 256
 N_TRUE = 10  # identity components of the test model
 
 
+def observed_landmarks(head, model, beta, frames: int = 16, noise_px: float = 0.3):
+    """Pixels [frames, 70, 2] of `model` with shape beta under strong expressions and poses, plus
+    Gaussian noise, seen by a centred camera framing `head`; -> (observations, K [3, 3])."""
+    with torch.no_grad():
+        rest = head(*head.zeros(1)).vertices[0].numpy()
+    K = intrinsics_matrix(torch.from_numpy(synthetic_intrinsics(rest, 0.75)), S)
+    expr, pose = extrapolation_trajectory(frames, np.random.default_rng(0), MotionConfig())
+    E, P, B = torch.from_numpy(expr), torch.from_numpy(pose), torch.from_numpy(np.asarray(beta))
+    with torch.no_grad():
+        uv = project(model(E, P, B), default_world_mat().expand(frames, 3, 4), K.expand(frames, 3, 3)).numpy()
+    return uv + np.random.default_rng(1).normal(0, noise_px, uv.shape), K
+
+
+def shape_effect(model, beta) -> torch.Tensor:
+    """How far shape beta moves the 68 rest-pose landmarks [68, 3]."""
+    zero_e, zero_p = torch.zeros(1, 50), torch.zeros(1, 15)
+    with torch.no_grad():
+        return (model(zero_e, zero_p, torch.as_tensor(beta)) - model(zero_e, zero_p))[0, :68]
+
+
 @pytest.fixture(scope="module")
 def flame_file(tmp_path_factory):
     base = resolve_subject("builtin:0")
@@ -79,15 +99,7 @@ def test_fit_recovers_a_known_shape(space):
     head = MorphableHead(spec).float()
     model, plain = LandmarkModel(head, dirs), LandmarkModel(head)
     beta = (np.random.default_rng(5).normal(size=N_TRUE) * 1.5).astype(np.float32)
-    with torch.no_grad():
-        rest = head(*head.zeros(1)).vertices[0].numpy()
-    K = intrinsics_matrix(torch.from_numpy(synthetic_intrinsics(rest, 0.75)), S)
-    N = 16
-    expr, pose = extrapolation_trajectory(N, np.random.default_rng(0), MotionConfig())
-    E, P, B = torch.from_numpy(expr), torch.from_numpy(pose), torch.from_numpy(beta)
-    with torch.no_grad():
-        uv = project(model(E, P, B), default_world_mat().expand(N, 3, 4), K.expand(N, 3, 3)).numpy()
-    obs = uv + np.random.default_rng(1).normal(0, 0.3, uv.shape)
+    obs, K = observed_landmarks(head, model, beta)
 
     track = fit_landmarks(model, obs, K.numpy(), S, progress=False)
     free = fit_landmarks(plain, obs, K.numpy(), S, progress=False)
@@ -95,10 +107,7 @@ def test_fit_recovers_a_known_shape(space):
     assert track.error_px.mean() < 0.6
     assert free.error_px.mean() > 2.0 and track.error_px.mean() < 0.3 * free.error_px.mean()
     assert np.abs(track.shape[:5] - beta[:5]).max() < 0.25
-    zero_e, zero_p = torch.zeros(1, 50), torch.zeros(1, 15)
-    with torch.no_grad():
-        effect = lambda b: (model(zero_e, zero_p, torch.as_tensor(b)) - model(zero_e, zero_p))[0, :68]  # noqa: E731
-        truth, fitted = effect(beta), effect(track.shape)
+    truth, fitted = shape_effect(model, beta), shape_effect(model, track.shape)
     assert float((fitted - truth).norm(dim=-1).mean()) < 0.12 * float(truth.norm(dim=-1).mean())
     # without the shape space (or with fit_shape off) nothing about identity moves
     off = fit_landmarks(model, obs[:4], K.numpy(), S, TrackingConfig(fit_shape=False, iters=20, iters_rigid=10),
@@ -117,22 +126,11 @@ def test_fit_recovers_a_known_builtin_shape(small_identity_space):
     beta = space.fit(truth_head.v_template).astype(np.float32)
     head = MorphableHead(space.head).float()
     model, plain = LandmarkModel(head, space.shape_dirs), LandmarkModel(head)
-    with torch.no_grad():
-        rest = head(*head.zeros(1)).vertices[0].numpy()
-    K = intrinsics_matrix(torch.from_numpy(synthetic_intrinsics(rest, 0.75)), S)
-    N = 16
-    expr, pose = extrapolation_trajectory(N, np.random.default_rng(0), MotionConfig())
-    E, P, B = torch.from_numpy(expr), torch.from_numpy(pose), torch.from_numpy(beta)
-    with torch.no_grad():
-        uv = project(model(E, P, B), default_world_mat().expand(N, 3, 4), K.expand(N, 3, 3)).numpy()
-    obs = uv + np.random.default_rng(1).normal(0, 0.3, uv.shape)
+    obs, K = observed_landmarks(head, model, beta)
     track = fit_landmarks(model, obs, K.numpy(), S, progress=False)
     free = fit_landmarks(plain, obs, K.numpy(), S, progress=False)
     assert track.error_px.mean() < 0.6 and track.error_px.mean() < free.error_px.mean()
-    zero_e, zero_p = torch.zeros(1, 50), torch.zeros(1, 15)
-    with torch.no_grad():
-        effect = lambda b: (model(zero_e, zero_p, torch.as_tensor(b)) - model(zero_e, zero_p))[0, :68]  # noqa: E731
-        truth, fitted = effect(beta), effect(track.shape)
+    truth, fitted = shape_effect(model, beta), shape_effect(model, track.shape)
     err = lambda v: float(np.linalg.norm(v - truth_head.v_template, axis=1).mean())  # noqa: E731
     assert float((fitted - truth).norm(dim=-1).mean()) < 0.3 * float(truth.norm(dim=-1).mean())
     assert err(space.shaped(track.shape).v_template) < err(space.head.v_template) / 3

@@ -108,7 +108,7 @@ def register_skin(ref: Surface, ref_anatomy: Anatomy, a: Anatomy, iterations: in
     offsets = A @ x - x  # the warped reference's layout, kept by the relaxation
     sdf = HeadShape(a)
     x = relax(sdf, x, faces, iterations=iterations, offsets=offsets)
-    return untangle(sdf, x, faces, A, skip=_reference_flips())
+    return project_to_surface(sdf, untangle(sdf, x, faces, A, skip=_reference_flips()), steps=3)
 
 
 MIN_ANGLE = 3.0  # degrees; subject 0's own skin has none below 5

@@ -31,6 +31,11 @@ from .registration import registered_surface
 
 BUILD_SUBJECTS = range(1, 201)  # the people the space is made of
 N_COMPONENTS = 30
+# prior weight on sum beta^2 when preprocess fits the space to detected landmarks: the face mesh's
+# 68 points follow another convention than the head's embedding (5.9 px RMS on a render of a
+# built-in subject with the right identity), and with FLAME's 1e-3 the shape soaks that up
+# (unseen builtin:1000: 2.9 px but 6.5 mm from the truth, the mean head being 2.9 mm away)
+FIT_PRIOR = 3e-2
 GENERATOR_VERSION = 1  # with a hash of this package's sources: any change to the generator rebuilds the cache
 
 

@@ -1,0 +1,143 @@
+"""The built-in identity space: registration quality, cost, and identity fitting on videos.
+
+    python benchmarks/bench_identity.py [--subject 1000] [--frames 40] [--skip-registration]
+
+1. registration quality over every subject the space is built from: distance of the registered
+   skin vertices to the subject's own sdf, smallest triangle angle, flipped faces;
+2. cost: building the space cold (no cache) and loading it from the cache;
+3. an unseen subject (builtin:K, K >= 1000) rendered (no detail) to an mp4 and run through
+   `imavatar preprocess` with the built-in space (shape fitted) and with builtin:0 (no identity,
+   the behaviour before the space): landmark RMS and the neutral template's distance to the true
+   subject (registered to the same topology);
+4. the astronaut clip of the tests: fit error with and without identity.
+Needs mediapipe (scripts/setup_preprocess.sh). Prints one JSON object.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+from PIL import Image
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "tests" / "preprocess"))
+
+
+def registration_quality(subjects) -> dict:
+    from imavatar.morphable.builtin.anatomy import anatomy_for
+    from imavatar.morphable.builtin.registration import registered_surface, surface_quality
+
+    rows = [surface_quality(registered_surface(int(k)), anatomy_for(int(k))) for k in subjects]
+    ref = surface_quality(registered_surface(0), anatomy_for(0))
+    flips = np.array([r["flipped"] for r in rows])
+    return {"subjects": len(rows), "sdf_max_mm": 1e3 * max(r["sdf_max"] for r in rows),
+            "sdf_mean_mm": 1e3 * float(np.mean([r["sdf_mean"] for r in rows])),
+            "min_angle_deg": min(r["min_angle"] for r in rows), "reference_min_angle_deg": ref["min_angle"],
+            "flipped_max": int(flips.max()), "flipped_mean": float(flips.mean()),
+            "reference_flipped": ref["flipped"], "subjects_with_flips_beyond_reference": int((flips > ref["flipped"]).sum())}
+
+
+def space_cost(cache_dir: Path) -> dict:
+    import os
+
+    from imavatar.morphable.builtin import shape_space
+
+    os.environ["IMAVATAR_CACHE_DIR"] = str(cache_dir)
+    t = time.perf_counter()
+    space = shape_space.builtin_shape_space()
+    cold = time.perf_counter() - t
+    shape_space._cached_space.cache_clear()
+    t = time.perf_counter()
+    shape_space.builtin_shape_space()
+    return {"build_s": cold, "load_s": time.perf_counter() - t, "components": space.n_shape,
+            "explained": float(space.explained.sum()), "explained_first_10": space.explained[:10].round(4).tolist()}
+
+
+def run_preprocess(video: Path, out: Path, subject: str) -> dict:
+    from imavatar.morphable.builtin.shape_space import FIT_PRIOR, builtin_shape_space
+    from imavatar.morphable.subject import SPACE_SUBJECT, resolve_subject
+    from imavatar.preprocess.pipeline import PreprocessConfig, preprocess
+
+    shape_dirs, cfg = None, PreprocessConfig()
+    if subject == SPACE_SUBJECT:  # as `imavatar preprocess` does by default
+        space = builtin_shape_space()
+        spec, shape_dirs = space.head, space.shape_dirs
+        cfg.tracking.shape_prior = FIT_PRIOR
+    else:
+        spec = resolve_subject(subject)
+    s = preprocess(video, out, spec, cfg, overwrite=True, progress=False, subject=subject, shape_dirs=shape_dirs)
+    return {"fit_error_px": s["fit_error_px"], "fit_error_px_p95": s["fit_error_px_p95"],
+            "shape_params": s["shape_params"], "kept": s["kept"], "frames": s["frames"]}
+
+
+def template_error(subject: str, shape_params, truth: np.ndarray) -> dict:
+    """Distance (mm) of the fitted neutral template to the true one, directly and after the best
+    uniform scale about the centroid (the head size is not observable from landmarks)."""
+    from imavatar.morphable.subject import resolve_subject
+
+    v = resolve_subject(subject, shape_params=np.asarray(shape_params)).v_template.astype(np.float64)
+    d = np.linalg.norm(v - truth, axis=1)
+    c, ct = v.mean(0), truth.mean(0)
+    s = float(((v - c) * (truth - ct)).sum() / ((v - c) ** 2).sum())
+    d_scaled = np.linalg.norm(s * (v - c) + ct - truth, axis=1)
+    return {"mean_mm": 1e3 * float(d.mean()), "max_mm": 1e3 * float(d.max()),
+            "scaled_mean_mm": 1e3 * float(d_scaled.mean()), "scale": s}
+
+
+def unseen_subject(k: int, frames: int, tmp: Path) -> dict:
+    from imavatar.data.format import read_sequence
+    from imavatar.data.synth import SynthConfig, generate
+    from imavatar.morphable.builtin import build_builtin_head
+    from imavatar.morphable.builtin.shape_space import registered_head
+    from preprocess_helpers import write_video
+
+    generate(tmp / "synth", build_builtin_head(k), SynthConfig(resolution=256, train_frames=frames, test_frames=1),
+             overwrite=True, progress=False)
+    seq = read_sequence(tmp / "synth" / "train", check_images="none")
+    video = tmp / f"builtin_{k}.mp4"
+    write_video(video, [np.array(Image.open(seq.image_path(i)).convert("RGB")) for i in range(len(seq))])
+    truth = registered_head(k).v_template.astype(np.float64)
+    out = {}
+    for name, subject in (("with_shape", "builtin:space"), ("without_shape", "builtin:0")):
+        r = run_preprocess(video, tmp / name, subject)
+        r["vertex_error"] = template_error(subject, r.pop("shape_params"), truth)
+        out[name] = r
+    return out
+
+
+def astronaut(tmp: Path) -> dict:
+    from preprocess_helpers import astronaut_frames, write_video
+
+    video = tmp / "astronaut.mp4"
+    write_video(video, astronaut_frames(8))
+    return {name: {k: v for k, v in run_preprocess(video, tmp / f"astro_{name}", subject).items() if k != "shape_params"}
+            for name, subject in (("with_shape", "builtin:space"), ("without_shape", "builtin:0"))}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--subject", type=int, default=1000, help="unseen subject K (>= 1000)")
+    ap.add_argument("--frames", type=int, default=40)
+    ap.add_argument("--skip-registration", action="store_true")
+    ap.add_argument("--cache", default=None, help="cache folder (default: a fresh temporary one, so the build is cold)")
+    args = ap.parse_args()
+    from imavatar.morphable.builtin.shape_space import BUILD_SUBJECTS
+
+    result = {}
+    with tempfile.TemporaryDirectory() as d:
+        tmp = Path(d)
+        result["space"] = space_cost(Path(args.cache) if args.cache else tmp / "cache")
+        if not args.skip_registration:
+            result["registration"] = registration_quality(BUILD_SUBJECTS)
+        result[f"builtin:{args.subject}"] = unseen_subject(args.subject, args.frames, tmp)
+        result["astronaut"] = astronaut(tmp)
+    print(json.dumps(result, indent=1))
+
+
+if __name__ == "__main__":
+    main()
