@@ -7,12 +7,12 @@ The loss is a robust (Cauchy) 2D reprojection error of the 68 landmarks and the 
 iris centres, plus priors on shape, expression and pose and first-difference smoothness
 over consecutive frames; all frames are optimised together with Adam.
 
-Shape: a FLAME model brings its identity space (`load_flame_shape_space`), and one
-coefficient vector beta is fitted for the whole video; joints are regressed from the
-shaped template, exactly as MorphableHead does once beta is baked in. The built-in
-heads have no shape space (each subject is meshed on its own), so with them nothing
-about identity is fitted and differences in proportions end up in the expression
-coefficients. In both cases a uniform scale of the head is exactly absorbed by the
+Shape: a FLAME model brings its identity space (`load_flame_shape_space`), the built-in
+head its own (`builtin_shape_space`, subject `builtin:space`), and one coefficient vector
+beta is fitted for the whole video; joints are regressed from the shaped template, exactly
+as MorphableHead does once beta is baked in. A fixed built-in person (`builtin:K`) has no
+shape space: nothing about identity is fitted and differences in proportions end up in
+the expression coefficients. In every case a uniform scale of the head is exactly absorbed by the
 camera distance under perspective projection (s X + t projects like X + t / s), so
 the overall head size is not observable from landmarks and stays with the prior.
 """

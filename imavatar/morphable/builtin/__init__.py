@@ -13,7 +13,10 @@ Build order, each module using only the ones above it:
 4. regions: smooth anatomical region functions shared by the next three;
 5. rig: skinning weights, joint regressor, pose correctives;
 6. expressions (50 components), landmarks (68-point embedding), appearance (colours);
-7. assemble: all of the above as one HeadSpec.
+7. assemble: all of the above as one HeadSpec;
+8. registration: subject 0's mesh carried onto subject k's skin, so all subjects share its topology;
+9. shape_space (with cache): PCA of registered subjects 1..200, the identity space `builtin:space`
+   whose head carries subject 0's rig, kept on disk as plain arrays.
 
 Everything is in metres, FLAME rest pose, face looking +z, y up, subject's left at +x.
 """
