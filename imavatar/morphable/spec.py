@@ -20,6 +20,7 @@ N_EXPR = 50
 N_POSE = 15  # 5 joints x axis-angle
 N_POSE_FEATURES = 36  # (R_j - I) of the 4 non-root joints, 4 x 9
 N_LANDMARKS = 68
+SPACE_SUBJECT = "builtin:space"  # the built-in identity space (builtin/shape_space.py)
 
 
 @dataclass

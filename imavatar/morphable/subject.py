@@ -6,10 +6,9 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import ImavatarError
-from .spec import HeadSpec
+from .spec import SPACE_SUBJECT, HeadSpec
 
 DEFAULT_SUBJECT = "builtin:0"
-SPACE_SUBJECT = "builtin:space"  # the built-in identity space (builtin/shape_space.py)
 
 
 def resolve_subject(subject: str | None = None, flame: str | None = None,

@@ -23,8 +23,7 @@ import numpy as np
 
 from ...errors import ImavatarError
 from ..flame import with_shape
-from ..spec import HeadSpec
-from ..subject import SPACE_SUBJECT
+from ..spec import SPACE_SUBJECT, HeadSpec
 from .assemble import build_builtin_head
 from .cache import load_or_build
 from .registration import registered_surface
