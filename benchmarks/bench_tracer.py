@@ -20,7 +20,8 @@ from tqdm.auto import tqdm
 from imavatar.data.camera import default_world_mat
 from imavatar.fields import BlobSDF
 from imavatar.morphable import MorphableHead
-from imavatar.render import ImplicitAvatar, Rays, Renderer, render_image
+from imavatar.models import ImplicitAvatar
+from imavatar.render import Rays, Renderer, render_image
 from imavatar.render.dense import Marcher
 
 

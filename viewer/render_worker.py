@@ -31,7 +31,8 @@ def _serve(conn, path: str, device: str, trust: bool = False) -> None:  # runs i
         import torch
 
         from imavatar.render.renderer import Renderer, render_image
-        from imavatar.train.model_io import load_trained_avatar, make_renderer
+        from imavatar.methods import make_renderer
+        from imavatar.train.model_io import load_trained_avatar
 
         torch.set_num_threads(max(1, (os.cpu_count() or 2) - 1))  # leave a core to the window
         trained = load_trained_avatar(path, device, trust=trust)

@@ -14,8 +14,8 @@ from ..deform.condition import Condition
 from ..fields.geometry import GeometryField
 from ..fields.presets import FieldsConfig
 from ..morphable.head import MorphableHead
-from ..render.avatar import ImplicitAvatar
-from ..train import losses as L
+from ..models import losses as L
+from ..models.implicit import ImplicitAvatar
 from .backward import BackwardMorphDeformer, DisplacementDeformer
 from .conditioning import CODE_DIM, canonical_code, frame_code
 from .forward import RigidHeadDeformer, SkinningOnlyDeformer

@@ -34,7 +34,7 @@ from ..fields.mlp import check_points
 from ..fields.presets import FieldsConfig
 from ..morphable.head import MorphableHead
 from ..morphable.spec import N_EXPR, N_JOINTS, N_POSE_FEATURES
-from ..render.avatar import HeadDriven
+from ..models.implicit import HeadDriven
 from ..render.config import TracerConfig
 from ..render.volume import VolumeRenderer
 from .forward import HEAD_BONE, RigidHeadDeformer, rigid_pointwise

@@ -35,7 +35,8 @@ def run(args) -> int:
     from imavatar.data.locate import open_split
     from imavatar.errors import ImavatarError
     from imavatar.render.renderer import render_image
-    from imavatar.train.model_io import load_trained_avatar, make_renderer, resolve_device
+    from imavatar.methods import make_renderer
+    from imavatar.train.model_io import load_trained_avatar, resolve_device
     from imavatar.train.validation import normals_to_rgb, to_uint8
 
     device = resolve_device(args.device)

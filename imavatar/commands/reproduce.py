@@ -28,13 +28,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args) -> int:
-    from imavatar.baselines.reproduce import ALL_METHODS, ReproduceConfig, parse_subjects, reproduce
+    from imavatar.eval.reproduce import ReproduceConfig, parse_subjects, reproduce
+    from imavatar.methods import METHODS
     from imavatar.errors import ImavatarError
     from imavatar.train.model_io import resolve_device
 
     if args.minutes_per_run is None and args.iters_per_run is None:
         raise ImavatarError("reproduce: give --minutes-per-run T or --iters-per-run N")
-    methods = tuple(m.strip() for m in args.methods.split(",") if m.strip()) if args.methods else ALL_METHODS
+    methods = tuple(m.strip() for m in args.methods.split(",") if m.strip()) if args.methods else tuple(METHODS)
     overrides = {k: v for k, v in (("rays", args.rays), ("mesh_resolution", args.mesh_resolution), ("init", args.init))
                  if v is not None}
     cfg = ReproduceConfig(subjects=parse_subjects(args.subjects), methods=methods, minutes=args.minutes_per_run,

@@ -27,7 +27,7 @@ from ..data.dataset import FrameDataset
 from ..data.locate import open_split
 from ..extract.avatar_mesh import AvatarGeometry
 from ..render.renderer import render_image
-from ..train.model_io import make_renderer
+from ..methods import make_renderer
 from . import image_metrics as im
 from .binning import bin_metrics, frame_scalars, mean_metrics
 from .geometry_metrics import compare_meshes, keypoint_error_px

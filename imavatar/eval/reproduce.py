@@ -15,8 +15,8 @@ import torch
 from tqdm import tqdm
 
 from ..errors import ImavatarError
+from ..methods import METHODS
 
-ALL_METHODS = ("imavatar", "imavatar-unsup", "cnet", "fwdskin", "bmorph", "dnet", "nerface")
 TABLE_METRICS = ("keypoint_error_px", "normal_error_deg", "l1", "psnr", "ssim", "lpips")
 PLOT_METRICS = ("keypoint_error_px", "normal_error_deg")
 PLOT_SCALARS = ("expression_norm", "jaw_magnitude")
@@ -25,7 +25,7 @@ PLOT_SCALARS = ("expression_norm", "jaw_magnitude")
 @dataclass
 class ReproduceConfig:
     subjects: list
-    methods: tuple = ALL_METHODS
+    methods: tuple = tuple(METHODS)
     minutes: float | None = 10.0  # training budget per run
     iters: int | None = None  # or a step budget (exactly reproducible)
     resolution: int = 64
@@ -74,8 +74,8 @@ def ensure_subject_data(out: Path, subject: str, cfg: ReproduceConfig) -> Path:
 
 def run_one(data: Path, run_dir: Path, subject: str, method: str, cfg: ReproduceConfig) -> dict:
     """Train (or resume) one run to its budget, evaluate on the test split, write metrics.json."""
-    from ..eval.evaluate import evaluate
-    from ..eval.report import to_jsonable
+    from .evaluate import evaluate
+    from .report import to_jsonable
     from ..train.config import TrainConfig
     from ..train.model_io import load_trained_avatar
     from ..train.trainer import CKPT_NAME, Trainer
@@ -113,7 +113,7 @@ def table_rows(results: dict) -> list[dict]:
 
 
 def pooled_bins(runs: list, scalar: str, n_bins: int = 5) -> list:
-    from ..eval.binning import bin_metrics
+    from .binning import bin_metrics
 
     frames = [f for r in runs for f in r["per_frame"]]
     return bin_metrics([{m: f.get(m) for m in PLOT_METRICS} for f in frames], [f[scalar] for f in frames], n_bins)
@@ -155,7 +155,8 @@ def image_grid(runs: dict, data: Path, path: Path, columns: int = 4, device: str
     from ..data.dataset import FrameDataset
     from ..data.locate import open_split
     from ..render.renderer import render_image
-    from ..train.model_io import load_trained_avatar, make_renderer
+    from ..methods import make_renderer
+    from ..train.model_io import load_trained_avatar
 
     ds = FrameDataset(open_split(data, "test"), resolution=resolution, progress=False)
     strongest = max(range(len(ds)), key=lambda i: float(ds[i]["expression"].norm()))
@@ -198,13 +199,12 @@ def image_grid(runs: dict, data: Path, path: Path, columns: int = 4, device: str
 
 def reproduce(out: str | Path, cfg: ReproduceConfig, progress: bool = True) -> dict:
     """Run the whole grid (resumable) and write the table, plot and image grid. -> paths and rows"""
-    from ..eval.report import markdown_table, to_jsonable, write_markdown
-    from ..train.model_io import method_names
+    from .report import markdown_table, to_jsonable, write_markdown
 
     out = Path(out)
-    unknown = [m for m in cfg.methods if m not in method_names()]
+    unknown = [m for m in cfg.methods if m not in METHODS]
     if unknown:
-        raise ImavatarError(f"--methods: unknown method(s) {unknown}, expected some of {list(method_names())}")
+        raise ImavatarError(f"--methods: unknown method(s) {unknown}, expected some of {list(METHODS)}")
     if cfg.minutes is None and cfg.iters is None:
         raise ImavatarError("reproduce: give --minutes-per-run or --iters-per-run")
     grid = [(s, m) for s in cfg.subjects for m in cfg.methods]

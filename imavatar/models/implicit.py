@@ -18,7 +18,7 @@ from ..fields.presets import FieldsConfig, preset
 from ..fields.texture import TextureField
 from ..morphable.head import MorphableHead
 from ..morphable.spec import JOINT_NAMES
-from .normals import deformed_normal
+from ..render.normals import deformed_normal
 
 JAW = slice(3 * JOINT_NAMES.index("jaw"), 3 * JOINT_NAMES.index("jaw") + 3)
 

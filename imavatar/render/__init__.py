@@ -1,5 +1,4 @@
 """Layer 4: rays, the dense reference tracer, the mesh-seeded fast path, analytic gradients."""
-from .avatar import ImplicitAvatar
 from .coarse_mesh import CoarseMesh, build_coarse_mesh
 from .config import TracerConfig
 from .dense import TraceResult, trace_dense
@@ -7,10 +6,10 @@ from .fast import trace_fast
 from .implicit_grad import attach_nonsurface_gradient, attach_surface_gradient, implicit_step
 from .normals import deformed_normal
 from .rays import Rays, sphere_intersection
-from .renderer import METHODS, RayOutputs, Renderer, render_image
+from .renderer import TRACERS, RayOutputs, Renderer, render_image
 
 __all__ = [
-    "ImplicitAvatar", "CoarseMesh", "build_coarse_mesh", "TracerConfig", "TraceResult", "trace_dense", "trace_fast",
+    "CoarseMesh", "build_coarse_mesh", "TracerConfig", "TraceResult", "trace_dense", "trace_fast",
     "attach_nonsurface_gradient", "attach_surface_gradient", "implicit_step", "deformed_normal", "Rays",
-    "sphere_intersection", "METHODS", "RayOutputs", "Renderer", "render_image",
+    "sphere_intersection", "TRACERS", "RayOutputs", "Renderer", "render_image",
 ]

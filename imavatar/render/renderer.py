@@ -25,7 +25,7 @@ from .implicit_grad import attach_nonsurface_gradient, attach_surface_gradient
 from .raster import make_rasterizer
 from .rays import Rays
 
-METHODS = ("fast", "dense")
+TRACERS = ("fast", "dense")  # the mesh-seeded fast path and the dense reference
 
 
 @dataclass
@@ -47,8 +47,8 @@ class Renderer:
     def __init__(self, avatar, method: str = "fast", config: TracerConfig | None = None, rasterizer=None):
         """rasterizer: for the fast path, an object with triangle_ids(...) (e.g.
         GLRasterizer(viewer_ctx)); default: made from config.rasterizer on first use."""
-        if method not in METHODS:
-            raise ImavatarError(f"renderer: unknown method '{method}', expected one of {list(METHODS)}")
+        if method not in TRACERS:
+            raise ImavatarError(f"renderer: unknown method '{method}', expected one of {list(TRACERS)}")
         self.avatar = avatar
         self.method = method
         self.config = config or TracerConfig()

@@ -108,11 +108,12 @@ class TrainConfig:
         return cls(**{**LEGACY, **data})
 
     def validate(self) -> None:
-        if self.tracer not in ("fast", "dense"):
+        from ..methods import METHODS
+        from ..render.renderer import TRACERS
+        if self.tracer not in TRACERS:
             raise ImavatarError(f"--tracer must be 'fast' or 'dense', got '{self.tracer}'")
-        from .model_io import method_names
-        if self.method not in method_names():
-            raise ImavatarError(f"--method must be one of {list(method_names())}, got '{self.method}'")
+        if self.method not in METHODS:
+            raise ImavatarError(f"--method must be one of {list(METHODS)}, got '{self.method}'")
         from ..fields.presets import PRESETS
         if self.preset not in PRESETS:
             raise ImavatarError(f"--preset must be one of {list(PRESETS)}, got '{self.preset}'")

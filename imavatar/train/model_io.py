@@ -1,4 +1,4 @@
-"""Building an avatar for training and rebuilding it from a checkpoint.
+"""Rebuilding a trained avatar from a checkpoint (imavatar/methods.py builds untrained ones).
 
 The checkpoint is self-contained: the morphable head spec, the network
 configuration and the tracer settings travel with the weights, so eval, mesh
@@ -13,43 +13,13 @@ import numpy as np
 import torch
 
 from ..errors import ImavatarError
-from ..fields.presets import FieldsConfig, preset
-from ..morphable.head import MorphableHead
+from ..fields.presets import FieldsConfig
+from ..methods import build_avatar
+from ..models import ImplicitAvatar
 from ..morphable.spec import HeadSpec
-from ..render.avatar import ImplicitAvatar
 from ..render.coarse_mesh import CoarseMesh
 from ..render.config import TracerConfig
-from ..render.renderer import Renderer
 from .checkpoint import load_checkpoint
-
-
-METHODS = ("imavatar", "imavatar-unsup")  # the paper's baselines register in imavatar/baselines
-
-
-def method_names() -> tuple:
-    from ..baselines import ALL_BASELINES
-    return METHODS + ALL_BASELINES
-
-
-def build_avatar(spec: HeadSpec, preset_name: str, latent_dim: int = 0, device="cpu", method: str = "imavatar",
-                 fields: FieldsConfig | None = None):
-    """An untrained avatar of the given method (IMAvatar, or one of the paper's baselines)."""
-    head = MorphableHead(spec)
-    config = fields if fields is not None else preset(preset_name, latent_dim)
-    if method in METHODS:
-        return ImplicitAvatar(head, config).to(device)
-    if method not in method_names():
-        raise ImavatarError(f"--method: unknown method '{method}', expected one of {list(method_names())}")
-    from ..baselines import build_baseline
-    return build_baseline(method, head, config).to(device)
-
-
-def make_renderer(avatar, tracer: str = "fast", config: TracerConfig | None = None):
-    """The renderer of an avatar: its own when it brings one (volumetric baselines: `make_renderer`),
-    else the sphere tracer with the given method ('fast' or 'dense'). Both give RayOutputs per ray
-    and work with render_image."""
-    own = getattr(avatar, "make_renderer", None)
-    return own(config) if own is not None else Renderer(avatar, tracer, config)
 
 
 @dataclass

@@ -27,14 +27,14 @@ from ..morphable.spec import HeadSpec
 from ..morphable.subject import DEFAULT_SUBJECT, resolve_subject
 from ..render.config import TracerConfig
 from ..render.rays import Rays
-from . import losses as L
+from ..models import losses as L
 from .checkpoint import keep_periodic_copy, load_checkpoint, save_checkpoint
 from .config import TrainConfig
 from .distributed import DistContext
 from .frame_codes import FrameCodes
 from .guard import DivergenceGuard
 from .logger import ScalarLogger
-from .model_io import build_avatar, make_renderer
+from ..methods import METHODS, build_avatar, make_renderer
 from .pseudo_gt import NearestVertexLookup
 from .template_init import initialise_from_template, parameter_groups
 from .template_surface import TemplateSurface
@@ -125,11 +125,11 @@ class Trainer:
 
     @property
     def uses_flame_loss(self) -> bool:
-        return self.cfg.flame_weight > 0 and self.cfg.method != "imavatar-unsup"
+        return self.cfg.flame_weight > 0 and METHODS[self.cfg.method].flame_supervision
 
     @property
     def uses_flame_distance(self) -> bool:
-        return self.cfg.flame_distance_weight > 0 and self.cfg.method != "imavatar-unsup"
+        return self.cfg.flame_distance_weight > 0 and METHODS[self.cfg.method].flame_supervision
 
     def _initialise_from_template(self) -> None:
         """Fresh runs only (a resume loads the trained weights instead); the coarse mesh of the fast

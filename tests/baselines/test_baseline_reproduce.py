@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from imavatar.baselines.reproduce import parse_subjects
+from imavatar.eval.reproduce import parse_subjects
 from imavatar.cli import main
 from imavatar.errors import ImavatarError
 

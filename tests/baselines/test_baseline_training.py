@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 import torch
 
-from imavatar.baselines import BASELINES
+from imavatar.methods import SURFACE_BASELINES as BASELINES
 from imavatar.eval.evaluate import evaluate
 from imavatar.extract.avatar_mesh import AvatarGeometry, bake_mesh, canonical_mesh, posed_trimesh
 from imavatar.render.rays import Rays
@@ -56,7 +56,7 @@ def test_supervised_baselines_expose_their_flame_terms_with_gradients(method, ti
     if own is not None:
         loss = own(fields, gt, valid, valid.shape[0], trainer.cfg)
     else:
-        from imavatar.train.losses import flame_loss
+        from imavatar.models.losses import flame_loss
         loss = flame_loss(fields, gt, valid, valid.shape[0], 1000.0, 1000.0, 0.1)
     loss.backward()
     grads = [p.grad for p in trainer.avatar.deformer.parameters() if p.grad is not None]

@@ -11,7 +11,8 @@ from imavatar.baselines.nerface import DEFAULT_LATENT, NerfaceAvatar
 from imavatar.cli import main
 from imavatar.extract.avatar_mesh import AvatarGeometry
 from imavatar.train.config import TrainConfig
-from imavatar.train.model_io import build_avatar, load_trained_avatar
+from imavatar.methods import build_avatar
+from imavatar.train.model_io import load_trained_avatar
 from imavatar.train.trainer import Trainer
 
 TINY = ["--resolution", "32", "--rays", "128", "--val-every", "1000", "--ckpt-every", "1000", "--lr", "1e-3"]

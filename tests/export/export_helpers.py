@@ -79,7 +79,7 @@ def make_checkpoint(path: Path, spec: HeadSpec, sparse: bool = True, seed: int =
     would, so four skinning influences carry the whole weight."""
     from imavatar.render.config import TracerConfig
     from imavatar.train.checkpoint import save_checkpoint
-    from imavatar.train.model_io import build_avatar
+    from imavatar.methods import build_avatar
 
     torch.manual_seed(seed)
     avatar = build_avatar(spec, "cpu")

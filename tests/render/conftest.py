@@ -5,7 +5,7 @@ from imavatar.data.camera import default_world_mat
 from imavatar.deform.toy import toy_head_spec
 from imavatar.fields import BlobSDF, preset
 from imavatar.morphable import MorphableHead
-from imavatar.render import ImplicitAvatar
+from imavatar.models import ImplicitAvatar
 
 
 @pytest.fixture(autouse=True)

@@ -1,7 +1,7 @@
 """Helpers shared by the render tests (a module of its own: conftest names collide across folders)."""
 import torch
 
-from imavatar.render import ImplicitAvatar
+from imavatar.models import ImplicitAvatar
 
 
 def tiny_float64_avatar(toy_head, seed: int, skin_std: float, blend_std: float) -> ImplicitAvatar:

@@ -2,7 +2,8 @@ import torch
 from torch import nn
 
 from imavatar.fields import SphereSDF, preset
-from imavatar.render import ImplicitAvatar, Rays, TracerConfig, trace_dense
+from imavatar.models import ImplicitAvatar
+from imavatar.render import Rays, TracerConfig, trace_dense
 
 
 def analytic_sphere(o, d, center, radius):

@@ -4,7 +4,8 @@ import torch
 from imavatar.data.camera import pixel_grid, pixel_rays, project
 from imavatar.errors import ImavatarError
 from imavatar.fields import SphereSDF, preset
-from imavatar.render import ImplicitAvatar, Rays, Renderer, TracerConfig, build_coarse_mesh, trace_dense
+from imavatar.models import ImplicitAvatar
+from imavatar.render import Rays, Renderer, TracerConfig, build_coarse_mesh, trace_dense
 from imavatar.data.camera import gl_projection
 from imavatar.render.raster import CPURasterizer, GLRasterizer
 from imavatar.render.raycast import raycast_bruteforce

@@ -4,7 +4,8 @@ import torch
 from imavatar.data.camera import pixel_grid
 from imavatar.errors import ImavatarError
 from imavatar.fields import SphereSDF, preset
-from imavatar.render import ImplicitAvatar, Rays, Renderer, render_image
+from imavatar.models import ImplicitAvatar
+from imavatar.render import Rays, Renderer, render_image
 
 
 def _rays(camera, B=2, n=128, S=24):

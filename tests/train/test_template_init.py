@@ -5,11 +5,12 @@ import torch
 
 from imavatar.morphable.head import MorphableHead
 from imavatar.morphable.subject import resolve_subject
-from imavatar.render.avatar import ImplicitAvatar
-from imavatar.train import losses as L
+from imavatar.models import ImplicitAvatar
+from imavatar.models import losses as L
 from imavatar.train import trainer as trainer_module
 from imavatar.train.config import TrainConfig
-from imavatar.train.model_io import build_avatar, load_trained_avatar
+from imavatar.methods import build_avatar
+from imavatar.train.model_io import load_trained_avatar
 from imavatar.train.template_init import cpu_threads, fit_geometry, normal_error_deg
 from imavatar.train.template_surface import TemplateSurface
 from imavatar.train.trainer import Trainer

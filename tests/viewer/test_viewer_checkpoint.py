@@ -7,7 +7,8 @@ import trimesh
 
 from imavatar.render.config import TracerConfig
 from imavatar.train.checkpoint import save_checkpoint
-from imavatar.train.model_io import build_avatar, load_trained_avatar
+from imavatar.methods import build_avatar
+from imavatar.train.model_io import load_trained_avatar
 from viewer.camera import OrbitCamera
 from viewer.checkpoint import load_checkpoint_source
 from viewer.params import AvatarState, apply_sets
