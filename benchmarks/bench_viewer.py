@@ -109,7 +109,7 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
 
     from viewer.app import limit_torch_threads
-    from viewer.source import open_source
+    from viewer.checkpoint import open_source
 
     limit_torch_threads()  # as the viewer does
     source = open_source(args.src)

@@ -79,7 +79,7 @@ def run(args) -> int:
     from .camera import framing_focal, parse_camera
     from .distribution import distribution_from_sequence
     from .params import AvatarState, apply_sets, parse_sets
-    from .source import open_source
+    from .checkpoint import open_source
 
     _check_numbers(args)
     limit_torch_threads()

@@ -1,4 +1,5 @@
-"""Trained checkpoints as avatar sources.
+"""Trained checkpoints as avatar sources, and `open_source(SRC)`: the command line's SRC / --flame ->
+a source (a ground-truth head, viewer/source.py, or a checkpoint).
 
 `load_checkpoint_source(path)` reads a checkpoint of `imavatar train` with the library's
 checked loader (missing, truncated, corrupt, foreign or incompatible files give one clear
@@ -21,7 +22,7 @@ import numpy as np
 from imavatar.errors import ImavatarError
 
 from .distribution import ParameterDistribution
-from .source import BakedMesh, HeadDrivenSource, ImplicitImage
+from .source import AvatarSource, BakedMesh, GroundTruthSource, HeadDrivenSource, ImplicitImage
 
 MESH_RESOLUTION = 64  # marching-cubes grid of the viewer's mesh (--mesh-res); 128 takes ~1 min on 2 CPU cores
 
@@ -79,3 +80,22 @@ def load_checkpoint_source(path, mesh_resolution: int = MESH_RESOLUTION, trust: 
     if path.is_dir():
         raise ImavatarError(f"{path}: is a folder; expected a checkpoint file (e.g. {path / 'ckpt.pt'})")
     return CheckpointSource(load_trained_avatar(path, trust=trust), path, mesh_resolution, trust=trust)
+
+
+def open_source(src: str | None, flame: str | None = None, mesh_resolution: int | None = None,
+                trust: bool = False) -> AvatarSource:
+    """SRC of the command line -> a source.
+
+    builtin:K, a FLAME .pkl/.npz or a HeadSpec .npz (or --flame PATH) -> GroundTruthSource;
+    anything else is a checkpoint path, whose canonical mesh is
+    extracted at `mesh_resolution` (default MESH_RESOLUTION); `trust` opens
+    checkpoints that need the full unpickler (--trust-checkpoint).
+    """
+    from imavatar.morphable.subject import resolve_subject
+
+    if flame is not None:
+        return GroundTruthSource(resolve_subject(flame=flame), name=Path(flame).name)
+    src = src or "builtin:0"
+    if src.startswith("builtin") or Path(src).suffix in (".pkl", ".npz"):
+        return GroundTruthSource(resolve_subject(src), name=src)
+    return load_checkpoint_source(src, mesh_resolution or MESH_RESOLUTION, trust=trust)

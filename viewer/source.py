@@ -8,14 +8,12 @@ P [V, 36, 3], W [V, 5], colours), the bone transforms and pose features of a sta
                             comparison); its "implicit" slot is a CPU reference raster of
                             the posed ground-truth mesh, labelled as such
   checkpoint sources        trained avatars, see viewer/checkpoint.py
-  open_source(...)          the command line's SRC / --flame -> a source
 """
 from __future__ import annotations
 
 import threading
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 import torch
@@ -210,24 +208,3 @@ class GroundTruthSource(HeadDrivenSource):
         except Cancelled:
             return None
         return ImplicitImage(out["rgb"].astype(np.float32), out["normal"].astype(np.float32), out["mask"])
-
-
-def open_source(src: str | None, flame: str | None = None, mesh_resolution: int | None = None,
-                trust: bool = False) -> AvatarSource:
-    """SRC of the command line -> a source.
-
-    builtin:K, a FLAME .pkl/.npz or a HeadSpec .npz (or --flame PATH) -> GroundTruthSource;
-    anything else is a checkpoint path (viewer/checkpoint.py), whose canonical mesh is
-    extracted at `mesh_resolution` (default checkpoint.MESH_RESOLUTION); `trust` opens
-    checkpoints that need the full unpickler (--trust-checkpoint).
-    """
-    from imavatar.morphable.subject import resolve_subject
-
-    from .checkpoint import MESH_RESOLUTION, load_checkpoint_source
-
-    if flame is not None:
-        return GroundTruthSource(resolve_subject(flame=flame), name=Path(flame).name)
-    src = src or "builtin:0"
-    if src.startswith("builtin") or Path(src).suffix in (".pkl", ".npz"):
-        return GroundTruthSource(resolve_subject(src), name=src)
-    return load_checkpoint_source(src, mesh_resolution or MESH_RESOLUTION, trust=trust)
