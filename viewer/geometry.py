@@ -1,22 +1,7 @@
-"""Mesh helpers shared by the GPU path and its CPU reference (pure numpy)."""
+"""Mesh helpers shared by the GPU path and its CPU reference (pure numpy; vertex normals: imavatar.mesh_utils)."""
 from __future__ import annotations
 
 import numpy as np
-
-
-def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """Area-weighted vertex normals.
-
-    vertices: [V, 3], faces: [F, 3] -> unit normals [V, 3] (zero for unused vertices)
-    """
-    v = vertices.astype(np.float64)
-    tri = v[faces]  # [F, 3, 3]
-    face_n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])  # length = 2 x area
-    n = np.zeros_like(v)
-    for k in range(3):
-        np.add.at(n, faces[:, k], face_n)
-    length = np.linalg.norm(n, axis=1, keepdims=True)
-    return (n / np.where(length > 0, length, 1)).astype(np.float32)
 
 
 def corner_pairs(faces: np.ndarray, num_vertices: int) -> tuple[np.ndarray, np.ndarray]:

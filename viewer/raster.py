@@ -14,9 +14,9 @@ import numpy as np
 import torch
 
 from imavatar.data.camera import project, world_to_camera
+from imavatar.mesh_utils import vertex_normals
 
 from .camera import NEAR, ViewCamera
-from .geometry import vertex_normals
 from .shading import BACKGROUND, normal_colour, shade
 
 MAX_CANDIDATES = 2_000_000  # pixel/triangle pairs per chunk (memory bound)
@@ -116,7 +116,7 @@ def render_reference(vertices: np.ndarray, faces: np.ndarray, colors: np.ndarray
     hit = frag.face >= 0
     corners = np.asarray(faces)[frag.face[hit]]  # [M, 3]
     R = np.asarray(camera.world_mat)[:, :3]
-    n_world = vertex_normals(vertices, np.asarray(faces))
+    n_world = vertex_normals(np.asarray(vertices, np.float64), np.asarray(faces)).astype(np.float32)
     n = np.einsum("mk,mkd->md", frag.bary[hit], n_world[corners].astype(np.float64)) @ R.T
     n /= np.clip(np.linalg.norm(n, axis=1, keepdims=True), 1e-12, None)
     n = np.where(frag.front[hit][:, None], n, -n)  # two-sided, like gl_FrontFacing

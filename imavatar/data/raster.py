@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import ImavatarError
+from ..mesh_utils import vertex_normals
 from .camera import gl_projection
 
 _VERTEX = """
@@ -123,17 +124,6 @@ def _output(rgb: np.ndarray, coverage: np.ndarray, centre_geom: np.ndarray) -> R
                         normal=normal.astype(np.float32), depth=depth.astype(np.float32))
 
 
-def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """Area-weighted vertex normals [V, 3] of a triangle mesh (vertices [V, 3], faces [F, 3])."""
-    v = vertices.astype(np.float64)
-    tri = v[faces]
-    fn = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])  # length = 2 x area
-    corner = faces.reshape(-1)  # every face adds its normal to its three vertices
-    vn = np.stack([np.bincount(corner, np.repeat(fn[:, c], 3), minlength=len(v)) for c in range(3)], 1)
-    norm = np.linalg.norm(vn, axis=1, keepdims=True)
-    return (vn / np.maximum(norm, 1e-12)).astype(np.float32)
-
-
 class MeshRasterizer:
     """Renders meshes at (H, W); keeps one EGL context, program and framebuffer."""
 
@@ -207,7 +197,7 @@ class MeshRasterizer:
         faces = np.asarray(faces, dtype=np.int64)
         R, t = np.asarray(world_mat, np.float64)[:3, :3], np.asarray(world_mat, np.float64)[:3, 3]
         cam = vertices @ R.T + t
-        normals = vertex_normals(vertices, faces).astype(np.float64) @ R.T
+        normals = vertex_normals(vertices, faces).astype(np.float32).astype(np.float64) @ R.T
         data = np.concatenate([cam, normals, np.asarray(colors, np.float64)], 1).astype(np.float32)
         self._buffers(len(vertices), faces)
         self._vbo.write(data.tobytes())

@@ -3,7 +3,9 @@ attributes onto the new vertices."""
 from __future__ import annotations
 
 import numpy as np
+
 from ..errors import ImavatarError
+from ..mesh_utils import closest_on_triangles
 from ..morphable.builtin.decimate import decimate
 
 
@@ -25,37 +27,6 @@ def decimate_to(vertices: np.ndarray, faces: np.ndarray, target_faces: int, roun
             break
         length *= np.sqrt(len(f) / target_faces)
     return best
-
-
-def closest_on_triangles(p: np.ndarray, tri: np.ndarray) -> np.ndarray:
-    """Closest points' barycentrics on triangles: p [N, 3], tri [N, 3, 3] -> [N, 3].
-
-    Region tests of the point against the triangle's vertices, edges and face
-    (Ericson, Real-Time Collision Detection, 5.1.5), vectorised over N.
-    """
-    a, b, c = tri[:, 0], tri[:, 1], tri[:, 2]
-    dot = lambda u, v: (u * v).sum(-1)  # noqa: E731
-    ab, ac, ap = b - a, c - a, p - a
-    d1, d2 = dot(ab, ap), dot(ac, ap)
-    bp, cp = p - b, p - c
-    d3, d4, d5, d6 = dot(ab, bp), dot(ac, bp), dot(ab, cp), dot(ac, cp)
-    va, vb, vc = d3 * d6 - d5 * d4, d5 * d2 - d1 * d6, d1 * d4 - d3 * d2
-    safe = lambda x: np.where(np.abs(x) > 1e-30, x, 1e-30)  # noqa: E731
-    denom = safe(va + vb + vc)
-    v, w = vb / denom, vc / denom
-    out = np.stack([1 - v - w, v, w], 1)  # inside the face
-    regions = [
-        ((vc <= 0) & (d1 >= 0) & (d3 <= 0), lambda: np.stack([1 - d1 / safe(d1 - d3), d1 / safe(d1 - d3), 0 * d1], 1)),
-        ((vb <= 0) & (d2 >= 0) & (d6 <= 0), lambda: np.stack([1 - d2 / safe(d2 - d6), 0 * d2, d2 / safe(d2 - d6)], 1)),
-        ((va <= 0) & (d4 - d3 >= 0) & (d5 - d6 >= 0), lambda: (lambda t: np.stack([0 * t, 1 - t, t], 1))(
-            (d4 - d3) / safe((d4 - d3) + (d5 - d6)))),
-        ((d1 <= 0) & (d2 <= 0), lambda: np.tile([1.0, 0, 0], (len(p), 1))),
-        ((d3 >= 0) & (d4 <= d3), lambda: np.tile([0, 1.0, 0], (len(p), 1))),
-        ((d6 >= 0) & (d5 <= d6), lambda: np.tile([0, 0, 1.0], (len(p), 1))),
-    ]
-    for mask, value in regions:  # later (vertex) regions take precedence, as in the sequential test
-        out = np.where(mask[:, None], value(), out)
-    return out
 
 
 def closest_surface_points(vertices: np.ndarray, faces: np.ndarray, points: np.ndarray,
@@ -81,7 +52,7 @@ def closest_surface_points(vertices: np.ndarray, faces: np.ndarray, points: np.n
     cand = np.where(cand < 0, cand.max(1, keepdims=True), cand)
     N, C = cand.shape
     tri = vertices[faces[cand.ravel()]]
-    bary = closest_on_triangles(np.repeat(points, C, 0), tri)
+    _, bary = closest_on_triangles(np.repeat(points, C, 0), tri)
     pos = np.einsum("nk,nkd->nd", bary, tri)
     dist = np.linalg.norm(pos - np.repeat(points, C, 0), axis=1).reshape(N, C)
     best = dist.argmin(1)

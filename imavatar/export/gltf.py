@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import pygltflib as G
 
+from ..mesh_utils import vertex_normals
 from ..morphable.spec import JOINT_NAMES, PARENTS
 from .rig import ExportRig, top_influences
 
@@ -78,14 +79,10 @@ def srgb_to_linear(c: np.ndarray) -> np.ndarray:
     return np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
 
 
-def vertex_normals(v: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """Area-weighted vertex normals [V, 3] (unit; +y where a vertex has no faces)."""
-    fn = np.cross(v[faces[:, 1]] - v[faces[:, 0]], v[faces[:, 2]] - v[faces[:, 0]])
-    n = np.zeros_like(v)
-    for k in range(3):
-        np.add.at(n, faces[:, k], fn)
-    length = np.linalg.norm(n, axis=1, keepdims=True)
-    return np.where(length > 0, n / np.maximum(length, 1e-30), np.array([0.0, 1.0, 0.0]))
+def unit_normals(v: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Vertex normals [V, 3], +y where a vertex has none (glTF wants unit normals)."""
+    n = vertex_normals(v, faces)
+    return np.where(n.any(1, keepdims=True), n, np.array([0.0, 1.0, 0.0]))
 
 
 def build_gltf(rig: ExportRig, correctives: bool, texture: Texture | None = None,
@@ -100,7 +97,7 @@ def build_gltf(rig: ExportRig, correctives: bool, texture: Texture | None = None
     joints, weights, dropped = top_influences(rig.W)
     attrs = G.Attributes(
         POSITION=blob.add(f32(rig.vertices), G.VEC3, FLOAT, ARRAY, bounds=True),
-        NORMAL=blob.add(f32(vertex_normals(rig.vertices, rig.faces)), G.VEC3, FLOAT, ARRAY),
+        NORMAL=blob.add(f32(unit_normals(rig.vertices, rig.faces)), G.VEC3, FLOAT, ARRAY),
         JOINTS_0=blob.add(joints, G.VEC4, UBYTE, ARRAY),
         WEIGHTS_0=blob.add(weights, G.VEC4, FLOAT, ARRAY),
     )

@@ -22,8 +22,8 @@ import torch
 from torch import Tensor, nn
 
 from ..errors import ImavatarError
+from ..mesh_utils import vertex_normals
 from . import detail_fields as df
-from .builtin.mesh import vertex_normals
 from .builtin.regions import smoothstep
 from .head import FLAME_SCALE, HeadOutput, MorphableHead
 from .spec import HeadSpec

@@ -14,7 +14,7 @@ from imavatar.cli import main
 from imavatar.data.camera import keypoints_to_pixels, pixel_grid, pixel_rays
 from imavatar.data.dataset import FrameDataset
 from imavatar.data.format import read_sequence
-from imavatar.data.raster import vertex_normals
+from imavatar.mesh_utils import vertex_normals
 from imavatar.data.synth import SynthConfig, generate, synthetic_intrinsics
 from imavatar.data.trajectory import MotionConfig, extrapolation_trajectory, magnitudes, train_trajectory
 from imavatar.errors import ImavatarError

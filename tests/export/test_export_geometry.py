@@ -3,14 +3,15 @@ from __future__ import annotations
 
 import numpy as np
 
-from imavatar.export.decimate import closest_on_triangles, closest_surface_points
+from imavatar.export.decimate import closest_surface_points
+from imavatar.mesh_utils import closest_on_triangles
 from imavatar.export.uv import rasterize_uv
 
 
 def test_closest_point_on_triangle_beats_dense_sampling():
     rng = np.random.default_rng(0)
     tri, p = rng.normal(size=(300, 3, 3)), 2 * rng.normal(size=(300, 3))
-    bary = closest_on_triangles(p, tri)
+    _, bary = closest_on_triangles(p, tri)
     assert (bary >= -1e-12).all() and np.allclose(bary.sum(1), 1)
     dist = np.linalg.norm(np.einsum("nk,nkd->nd", bary, tri) - p, axis=1)
     u = rng.random((20000, 2))

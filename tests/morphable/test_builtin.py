@@ -10,7 +10,8 @@ from imavatar.morphable.builtin.anatomy import anatomy_for
 from imavatar.morphable.builtin.assemble import _build
 from imavatar.morphable.builtin.decimate import unique_edges
 from imavatar.morphable.builtin.expressions import EXPRESSION_NAMES, energies, vertex_areas
-from imavatar.morphable.builtin.landmarks import MIRROR, closest_on_triangles
+from imavatar.mesh_utils import closest_on_triangles
+from imavatar.morphable.builtin.landmarks import MIRROR
 from imavatar.morphable.builtin.sdf import Step, ellipsoid, evaluate, sphere
 from imavatar.morphable.builtin.skin import HeadShape
 

@@ -4,7 +4,8 @@ import pytest
 import trimesh
 
 from viewer.camera import OrbitCamera, ViewCamera
-from viewer.geometry import corner_pairs, vertex_normals
+from imavatar.mesh_utils import vertex_normals
+from viewer.geometry import corner_pairs
 from viewer.raster import rasterize, render_reference
 
 

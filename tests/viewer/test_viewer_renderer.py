@@ -9,7 +9,7 @@ from scipy import ndimage
 
 from imavatar.morphable import MorphableHead
 from viewer.camera import OrbitCamera, framing_focal
-from viewer.geometry import vertex_normals
+from imavatar.mesh_utils import vertex_normals
 from viewer.headless import HeadlessViewer
 from viewer.params import AvatarState, apply_sets
 from viewer.raster import normal_image, rasterize, render_reference

@@ -7,12 +7,12 @@ from functools import lru_cache
 import numpy as np
 
 from ...errors import ImavatarError
+from ...mesh_utils import vertex_normals
 from ..spec import HeadSpec
 from .anatomy import anatomy_for
 from .appearance import vertex_colors
 from .expressions import expression_dirs
 from .landmarks import embed_landmarks
-from .mesh import vertex_normals
 from .rig import joint_regressor, pose_correctives, skinning_weights
 from .surface import subject_surface
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ...mesh_utils import closest_on_triangles
 from ..spec import N_LANDMARKS
 from .anatomy import Anatomy
 from .regions import brow_point, mouth_corner, vermilion_heights
@@ -109,54 +110,6 @@ def landmark_targets(a: Anatomy) -> np.ndarray:
     out = np.array(jaw + brows + nose + eyes + lips)
     assert out.shape == (N_LANDMARKS, 3)
     return out
-
-
-def closest_on_triangles(p: np.ndarray, tri: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Closest point of each triangle to each point (Ericson's region test, vectorised).
-
-    p: [N, 3], tri: [N, T, 3, 3] -> squared distances [N, T] and barycentrics [N, T, 3].
-    """
-    a, b, c = tri[..., 0, :], tri[..., 1, :], tri[..., 2, :]
-    q = p[:, None, :]
-    ab, ac, ap = b - a, c - a, q - a
-    d1, d2 = (ab * ap).sum(-1), (ac * ap).sum(-1)
-    bp = q - b
-    d3, d4 = (ab * bp).sum(-1), (ac * bp).sum(-1)
-    cp = q - c
-    d5, d6 = (ab * cp).sum(-1), (ac * cp).sum(-1)
-    va, vb, vc = d3 * d6 - d5 * d4, d5 * d2 - d1 * d6, d1 * d4 - d3 * d2
-    eps = 1e-30
-    denom = va + vb + vc
-    v = vb / np.where(np.abs(denom) > eps, denom, eps)
-    w = vc / np.where(np.abs(denom) > eps, denom, eps)
-    bary = np.stack([1 - v - w, v, w], -1)  # interior by default
-    cases = [  # (condition, barycentrics), applied in reverse priority so the first wins
-        ((va <= 0) & (d4 - d3 >= 0) & (d5 - d6 >= 0), "bc"),
-        ((vb <= 0) & (d2 >= 0) & (d6 <= 0), "ac"),
-        ((vc <= 0) & (d1 >= 0) & (d3 <= 0), "ab"),
-        ((d6 >= 0) & (d5 <= d6), "c"),
-        ((d3 >= 0) & (d4 <= d3), "b"),
-        ((d1 <= 0) & (d2 <= 0), "a"),
-    ]
-    for cond, kind in cases:
-        if kind == "a":
-            val = np.broadcast_to([1.0, 0, 0], bary.shape)
-        elif kind == "b":
-            val = np.broadcast_to([0, 1.0, 0], bary.shape)
-        elif kind == "c":
-            val = np.broadcast_to([0, 0, 1.0], bary.shape)
-        elif kind == "ab":
-            t = d1 / np.where(np.abs(d1 - d3) > eps, d1 - d3, eps)
-            val = np.stack([1 - t, t, np.zeros_like(t)], -1)
-        elif kind == "ac":
-            t = d2 / np.where(np.abs(d2 - d6) > eps, d2 - d6, eps)
-            val = np.stack([1 - t, np.zeros_like(t), t], -1)
-        else:
-            t = (d4 - d3) / np.where(np.abs((d4 - d3) + (d5 - d6)) > eps, (d4 - d3) + (d5 - d6), eps)
-            val = np.stack([np.zeros_like(t), 1 - t, t], -1)
-        bary = np.where(cond[..., None], val, bary)
-    closest = np.einsum("ntk,ntkd->ntd", bary, tri)
-    return ((closest - q) ** 2).sum(-1), bary
 
 
 def snap_to_mesh(points: np.ndarray, verts: np.ndarray, faces: np.ndarray,

@@ -99,12 +99,3 @@ def mesh_sdf(sdf, lo, hi, warp: Fisheye, target=None) -> tuple[np.ndarray, np.nd
     if signed_volume(verts, faces) < 0:
         faces = faces[:, ::-1].copy()
     return verts, faces
-
-
-def vertex_normals(verts: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """Area-weighted unit vertex normals [V, 3] of an outward-wound mesh."""
-    fn = np.cross(verts[faces[:, 1]] - verts[faces[:, 0]], verts[faces[:, 2]] - verts[faces[:, 0]])
-    n = np.zeros_like(verts)
-    for k in range(3):
-        np.add.at(n, faces[:, k], fn)
-    return n / np.maximum(norm(n), 1e-20)[:, None]
