@@ -60,13 +60,13 @@ def _progressive_latency(source, camera, levels) -> tuple[float, float]:
 
 def _measure(source, seconds: float) -> tuple[dict, str]:
     from viewer.camera import framing_focal, parse_camera
-    from viewer.headless import create_headless_context
+    from imavatar.gl import egl_context
     from viewer.params import AvatarState
     from viewer.renderer import Renderer
     from viewer.source import GroundTruthSource
 
     camera = parse_camera(None, framing_focal(source.mesh().vertices))
-    renderer = Renderer(create_headless_context(), source, samples=0)
+    renderer = Renderer(egl_context("bench_viewer"), source, samples=0)
     size = (1280, 720)
     rng = np.random.default_rng(0)
 

@@ -16,10 +16,10 @@ _MORPHABLE_CORE = ["imavatar.morphable." + m for m in
                    ("spec", "lbs", "params", "head", "flame", "safe_pickle", "subdivide")]
 _VIEWER = ["viewer." + m for m in (
     "params", "camera", "geometry", "shading", "sequence", "distribution", "raster", "source", "render_worker",
-    "checkpoint", "shaders", "renderer", "implicit", "output", "headless", "ui", "window", "app", "__main__")]
+    "checkpoint", "renderer", "implicit", "output", "headless", "ui", "window", "app", "__main__")]
 
 LAYERS = [
-    ["imavatar", "imavatar.errors", "imavatar.mesh_utils"],
+    ["imavatar", "imavatar.errors", "imavatar.gl", "imavatar.mesh_utils"],
     _MORPHABLE_CORE,  # skinning math, the MorphableHead module, the FLAME reader
     ["imavatar.morphable.builtin"],  # the built-in procedural head and its identity space
     ["imavatar.morphable"],  # subjects by name, detail beyond the head, the package's exports

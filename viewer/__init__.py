@@ -9,7 +9,8 @@ Modules, each importing only the ones before it:
   source, render_worker, checkpoint   where an avatar comes from: the ground-truth head or a
                                       trained checkpoint (its implicit renders in a child process);
                                       checkpoint.open_source turns the command line's SRC into one
-  shaders, renderer                   the one GPU render path, into an offscreen framebuffer
+  renderer                            the one GPU render path, into an offscreen framebuffer
+                                      (its programs in shaders/, loaded by imavatar/gl.py)
   implicit                            progressive off-thread implicit renders (state machine)
   output                              screenshots, recordings, posed-mesh export
   headless, ui, window, app           the two surfaces (EGL / GLFW window) and the command line

@@ -16,20 +16,12 @@ import numpy as np
 from tqdm import tqdm
 
 from imavatar.errors import ImavatarError
+from imavatar.gl import egl_context
 
 from .camera import OrbitCamera, parse_camera
 from .params import AvatarState, apply_sets, state_from_entry
 from .renderer import VIEWS, Renderer, implicit_display, implicit_size, view_layout
 from .source import AvatarSource
-
-
-def create_headless_context():
-    import moderngl
-
-    try:
-        return moderngl.create_context(standalone=True, backend="egl")
-    except Exception as err:
-        raise ImavatarError(f"headless OpenGL (EGL) is not available: {str(err).splitlines()[0]}") from None
 
 
 class HeadlessViewer:
@@ -39,7 +31,7 @@ class HeadlessViewer:
                  implicit_resolution: int = 128, implicit_channel: str = "rgb", ctx=None, shader_folder=None):
         self.source, self.size = source, (int(size[0]), int(size[1]))
         self.implicit_resolution, self.implicit_channel = int(implicit_resolution), implicit_channel
-        self.ctx = ctx or create_headless_context()
+        self.ctx = ctx or egl_context("viewer")
         self.renderer = Renderer(self.ctx, source, samples=samples, shader_folder=shader_folder)
 
     def implicit_picture(self, state: AvatarState, camera: OrbitCamera, view: str) -> np.ndarray | None:

@@ -15,13 +15,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from imavatar.errors import ImavatarError
+from imavatar.gl import load_program
 from imavatar.morphable import N_EXPR, N_POSE_FEATURES
 
 from . import shading
 from .camera import OrbitCamera, ViewCamera, projection_matrix, view_matrix
 from .geometry import closed_orientation, corner_pairs, pack_texels
 from .params import AvatarState
-from .shaders import load_program
 from .source import AvatarSource, ImplicitImage
 
 VIEWS = ("mesh", "implicit", "normals", "side")

@@ -16,76 +16,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import ImavatarError
+from ..gl import egl_context, load_program
 from ..mesh_utils import vertex_normals
 from .camera import gl_projection
-
-_VERTEX = """
-#version 330
-uniform mat4 proj;
-in vec3 in_pos;     // camera coordinates
-in vec3 in_normal;  // camera frame
-in vec3 in_color;
-out vec3 v_pos;
-out vec3 v_normal;
-out vec3 v_color;
-void main() {
-    v_pos = in_pos;
-    v_normal = in_normal;
-    v_color = in_color;
-    gl_Position = proj * vec4(in_pos, 1.0);
-}
-"""
-
-_FRAGMENT = """
-#version 330
-const int MAX_LIGHTS = 4;
-uniform vec3 light_dir[MAX_LIGHTS];   // unit, camera frame, towards the light
-uniform float light_power[MAX_LIGHTS];
-uniform float ambient;
-in vec3 v_pos;
-in vec3 v_normal;
-in vec3 v_color;
-layout(location = 0) out vec4 out_color;
-layout(location = 1) out vec4 out_geom;  // normal xyz, z-distance
-void main() {
-    vec3 n = normalize(v_normal);
-    // the side of the surface that faces the camera is the one we see
-    if (!gl_FrontFacing) n = -n;
-    float shade = ambient;
-    for (int i = 0; i < MAX_LIGHTS; ++i) shade += light_power[i] * max(dot(n, light_dir[i]), 0.0);
-    out_color = vec4(clamp(v_color * shade, 0.0, 1.0), 1.0);
-    out_geom = vec4(n, -v_pos.z);
-}
-"""
-
-
-# Resolve pass: one fragment per output pixel averages its s x s block (colour) and
-# picks the block's centre sample (geometry, coverage).
-_RESOLVE_VERTEX = """
-#version 330
-in vec2 in_xy;
-void main() { gl_Position = vec4(in_xy, 0.0, 1.0); }
-"""
-
-_RESOLVE_FRAGMENT = """
-#version 330
-uniform sampler2D color_samples;  // premultiplied rgba, background 0
-uniform sampler2D geom_samples;   // normal xyz, z-distance
-uniform int s;
-layout(location = 0) out vec4 out_color;  // rgb composited on white, coverage at the centre
-layout(location = 1) out vec4 out_geom;
-void main() {
-    ivec2 base = ivec2(gl_FragCoord.xy) * s;
-    vec4 sum = vec4(0.0);
-    for (int j = 0; j < s; ++j)
-        for (int i = 0; i < s; ++i) sum += texelFetch(color_samples, base + ivec2(i, j), 0);
-    vec4 avg = sum / float(s * s);
-    ivec2 centre = base + ivec2(s / 2);
-    out_color = vec4(avg.rgb + (1.0 - avg.a), texelFetch(color_samples, centre, 0).a);
-    out_geom = texelFetch(geom_samples, centre, 0);
-}
-"""
-
 
 @dataclass
 class Lights:
@@ -135,12 +68,8 @@ class MeshRasterizer:
                                 f"pixel centre), got {supersample}")
         self.s = supersample
         self.near, self.far = near, far
-        try:
-            import moderngl
-            self.ctx = moderngl.create_context(standalone=True, backend="egl")
-        except Exception as err:  # the driver's own exception types vary
-            raise ImavatarError(f"renderer: cannot create an offscreen OpenGL context (EGL): {err}") from None
-        self.prog = self.ctx.program(vertex_shader=_VERTEX, fragment_shader=_FRAGMENT)
+        self.ctx = egl_context("renderer")
+        self.prog = load_program(self.ctx, "gt_mesh")
         lights = lights or Lights()
         self._set_lights(lights)
         sH, sW = self.H * self.s, self.W * self.s
@@ -149,7 +78,7 @@ class MeshRasterizer:
         self.depth_rb = self.ctx.depth_renderbuffer((sW, sH))
         self.fbo = self.ctx.framebuffer(color_attachments=[self.color_tex, self.geom_tex],
                                         depth_attachment=self.depth_rb)
-        self.resolve_prog = self.ctx.program(vertex_shader=_RESOLVE_VERTEX, fragment_shader=_RESOLVE_FRAGMENT)
+        self.resolve_prog = load_program(self.ctx, "gt_resolve")  # s x s block -> pixel
         self.resolve_prog["color_samples"].value = 0
         self.resolve_prog["geom_samples"].value = 1
         self.resolve_prog["s"].value = self.s

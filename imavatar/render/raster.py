@@ -15,21 +15,8 @@ from torch import Tensor
 
 from ..data.camera import gl_projection, pixel_grid, pixel_rays, world_to_camera
 from ..errors import ImavatarError
+from ..gl import egl_context, load_program
 from .raycast import raycast_bruteforce
-
-VERTEX_SHADER = """
-#version 330
-uniform mat4 mvp;
-in vec3 in_pos;
-void main() { gl_Position = mvp * vec4(in_pos, 1.0); }
-"""
-
-FRAGMENT_SHADER = """
-#version 330
-out int tri_id;
-void main() { tri_id = gl_PrimitiveID + 1; }  // 0 = background
-"""
-
 
 def _check(verts: Tensor, faces: Tensor, world_mat: Tensor, K: Tensor) -> None:
     if verts.dim() != 2 or verts.shape[1] != 3:
@@ -47,12 +34,7 @@ class GLRasterizer:
     @classmethod
     def headless_context(cls):
         if cls._ctx is None:
-            import moderngl
-            try:
-                cls._ctx = moderngl.create_context(standalone=True, backend="egl")
-            except Exception as err:  # no EGL driver: say so in one line
-                raise ImavatarError(f"rasterizer: cannot create a headless OpenGL (EGL) context ({err}); "
-                                    "use rasterizer='cpu'") from None
+            cls._ctx = egl_context("rasterizer", hint="use rasterizer='cpu'")
         return cls._ctx
 
     def __init__(self, ctx=None):
@@ -62,7 +44,7 @@ class GLRasterizer:
         import moderngl
         self._mgl = moderngl
         self.ctx = ctx if ctx is not None else self.headless_context()
-        self.prog = self.ctx.program(vertex_shader=VERTEX_SHADER, fragment_shader=FRAGMENT_SHADER)
+        self.prog = load_program(self.ctx, "triangle_ids")
         self._fbo_size = None
         self.fbo = None
 

@@ -178,15 +178,14 @@ def test_render_command(ckpt, tiny_dataset, tmp_path):
 
 
 def test_viewer_implicit_view_and_labelled_rigid_mesh_view(ckpt):
-    import moderngl
-
+    from imavatar.gl import egl_context
     from viewer.camera import OrbitCamera
     from viewer.checkpoint import load_checkpoint_source
     from viewer.headless import HeadlessViewer
     from viewer.params import AvatarState, apply_sets
 
     source = load_checkpoint_source(ckpt, mesh_resolution=24)
-    ctx = moderngl.create_context(standalone=True, backend="egl")
+    ctx = egl_context("tests")
     try:
         assert "volume rendering" in source.implicit_label and "only the implicit view" in source.mesh_label
         cam = OrbitCamera().view((16, 12))

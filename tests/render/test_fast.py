@@ -30,8 +30,8 @@ def test_gl_rasterizer_matches_the_cpu_ray_caster(camera):
 
 
 def test_gl_rasterizer_draws_on_a_given_context_and_restores_its_framebuffer(camera):
-    import moderngl
-    ctx = moderngl.create_context(standalone=True, backend="egl")
+    from imavatar.gl import egl_context
+    ctx = egl_context("tests")
     mine = ctx.simple_framebuffer((8, 8))
     mine.use()
     world_mat, K = camera(16)

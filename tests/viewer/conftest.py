@@ -80,9 +80,9 @@ def test_source(test_spec):
 
 @pytest.fixture(scope="session")
 def gl_ctx():
-    import moderngl
+    from imavatar.gl import egl_context
 
-    ctx = moderngl.create_context(standalone=True, backend="egl")
+    ctx = egl_context("tests")
     yield ctx
     ctx.release()
 

@@ -14,7 +14,7 @@ from viewer.headless import HeadlessViewer
 from viewer.params import AvatarState, apply_sets
 from viewer.raster import normal_image, rasterize, render_reference
 from viewer.renderer import Renderer, implicit_display, implicit_size, view_layout
-from viewer.shaders import ShaderError, load_program, shader_dir
+from imavatar.gl import ShaderError, load_program, shader_dir
 
 S = 128
 

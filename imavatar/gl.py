@@ -1,4 +1,5 @@
-"""Finding and compiling the GLSL programs in `shaders/` (one file per program).
+"""OpenGL helpers of the library and the viewer: the headless (EGL) context, and finding and
+compiling the GLSL programs in `shaders/` (one file per program; every program is there).
 
 A file holds every stage of its program, split with `#if defined VERTEX_SHADER` /
 `#elif defined FRAGMENT_SHADER`; the loader compiles it once per stage with that
@@ -6,8 +7,8 @@ define inserted after the `#version` line, followed by `#line 2` so the driver's
 numbers are the file's.
 
 Where the files are, in order:
-  1. the source tree: <repo>/shaders, beside the `viewer` package;
-  2. package data: importlib.resources `viewer/shaders` (a wheel that maps shaders/ there);
+  1. the source tree: <repo>/shaders, beside the `imavatar` package;
+  2. package data: importlib.resources `imavatar/shaders` or `viewer/shaders` (a wheel that maps shaders/ there);
   3. the data-files install location <prefix>/share/imavatar/shaders.
 """
 from __future__ import annotations
@@ -17,7 +18,7 @@ import sys
 from importlib import resources
 from pathlib import Path
 
-from imavatar.errors import ImavatarError
+from .errors import ImavatarError
 
 STAGES = {"vertex_shader": "VERTEX_SHADER", "fragment_shader": "FRAGMENT_SHADER"}
 
@@ -26,23 +27,37 @@ class ShaderError(ImavatarError):
     """A shader file is missing or does not compile/link."""
 
 
-def _candidates() -> list[Path]:
-    here = Path(__file__).resolve().parent  # this module's folder, even when `viewer` is a namespace package
-    out = [here.parent / "shaders"]
+def egl_context(who: str, hint: str = ""):
+    """A new standalone moderngl context on EGL (no display needed); an ImavatarError that starts
+    with `who` when the machine has no EGL driver. One process must not mix it with a GLX context."""
+    import moderngl
+
     try:
-        out.append(Path(str(resources.files("viewer") / "shaders")))
-    except Exception:  # not importable as a resource package (e.g. an editable namespace install)
-        pass
+        return moderngl.create_context(standalone=True, backend="egl")
+    except Exception as err:  # the driver's own exception types vary
+        first = str(err).splitlines()[0] if str(err) else type(err).__name__
+        raise ImavatarError(f"{who}: cannot create a headless OpenGL (EGL) context ({first})"
+                            + (f"; {hint}" if hint else "")) from None
+
+
+def _candidates() -> list[Path]:
+    here = Path(__file__).resolve().parent  # this module's folder, even when installed as a namespace package
+    out = [here.parent / "shaders"]
+    for package in ("imavatar", "viewer"):
+        try:
+            out.append(Path(str(resources.files(package) / "shaders")))
+        except Exception:  # not importable as a resource package (e.g. an editable namespace install)
+            pass
     out.append(Path(sys.prefix) / "share" / "imavatar" / "shaders")
     return out
 
 
 def shader_dir() -> Path:
-    """The first folder that holds the viewer's .glsl files."""
+    """The first folder that holds the .glsl files."""
     for folder in _candidates():
         if (folder / "mesh.glsl").is_file():
             return folder
-    raise ShaderError("viewer shaders not found; looked in " + ", ".join(str(p) for p in _candidates()))
+    raise ShaderError("shaders not found; looked in " + ", ".join(str(p) for p in _candidates()))
 
 
 def stage_source(text: str, stage: str, defines: dict | None = None) -> str:
