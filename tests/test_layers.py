@@ -19,7 +19,7 @@ _VIEWER = ["viewer." + m for m in (
     "checkpoint", "renderer", "implicit", "output", "headless", "ui", "window", "app", "__main__")]
 
 LAYERS = [
-    ["imavatar", "imavatar.errors", "imavatar.gl", "imavatar.mesh_utils"],
+    ["imavatar", "imavatar.errors", "imavatar.gl", "imavatar.mesh_utils", "imavatar.video_writer"],
     _MORPHABLE_CORE,  # skinning math, the MorphableHead module, the FLAME reader
     ["imavatar.morphable.builtin"],  # the built-in procedural head and its identity space
     ["imavatar.morphable"],  # subjects by name, detail beyond the head, the package's exports

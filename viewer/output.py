@@ -6,6 +6,7 @@ from pathlib import Path
 import numpy as np
 
 from imavatar.errors import ImavatarError
+from imavatar.video_writer import VideoWriter
 
 MESH_FORMATS = (".ply", ".obj", ".glb")
 
@@ -43,26 +44,14 @@ class Recorder:
         if self.path.suffix and not self.is_video:
             raise ImavatarError(f"{self.path}: record to an .mp4 file or to a folder of PNGs (a name without suffix)")
         if self.is_video:
-            try:
-                import imageio_ffmpeg  # noqa: F401
-            except ImportError:
-                raise ImavatarError(f"{self.path}: mp4 recording needs imageio-ffmpeg "
-                                    "(pip install imavatar[video]); or record to a folder of PNGs") from None
-            self.path.parent.mkdir(parents=True, exist_ok=True)
+            self._writer = VideoWriter(self.path, self.fps, block=2, fit="crop")  # H.264 needs even sides
         else:
             self.path.mkdir(parents=True, exist_ok=True)
 
     def add(self, pixels: np.ndarray) -> None:
         """pixels [H, W, 3] uint8; an mp4 crops odd sizes to even (H.264 needs even sides)."""
         if self.is_video:
-            H, W = pixels.shape[:2]
-            pixels = pixels[:H - H % 2, :W - W % 2]
-            if self._writer is None:
-                import imageio.v2 as imageio
-
-                self._writer = imageio.get_writer(self.path, fps=self.fps, codec="libx264", quality=8,
-                                                  macro_block_size=2, pixelformat="yuv420p")
-            self._writer.append_data(np.ascontiguousarray(pixels))
+            self._writer.add(pixels)
         else:
             save_png(self.path / f"{self.count + 1:05d}.png", pixels)
         self.count += 1
@@ -70,7 +59,6 @@ class Recorder:
     def close(self) -> Path:
         if self._writer is not None:
             self._writer.close()
-            self._writer = None
         return self.path
 
 

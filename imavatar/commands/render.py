@@ -34,10 +34,11 @@ def run(args) -> int:
     from imavatar.data.camera import default_world_mat, intrinsics_matrix
     from imavatar.data.locate import open_split
     from imavatar.errors import ImavatarError
-    from imavatar.render.renderer import render_image
     from imavatar.methods import make_renderer
+    from imavatar.render.renderer import render_image
     from imavatar.train.model_io import load_trained_avatar, resolve_device
     from imavatar.train.validation import normals_to_rgb, to_uint8
+    from imavatar.video_writer import VideoWriter
 
     device = resolve_device(args.device)
     trained = load_trained_avatar(args.checkpoint, trust=args.trust_checkpoint, device=device)
@@ -49,7 +50,7 @@ def run(args) -> int:
     out = Path(args.out)
     (out / "rgb").mkdir(parents=True, exist_ok=True)
     (out / "normal").mkdir(parents=True, exist_ok=True)
-    frames = []
+    video = VideoWriter(args.video, fps=25) if args.video else None
     if args.own_camera and trained.intrinsics is None:
         raise ImavatarError(f"{args.checkpoint}: records no training camera; drop --own-camera")
     own_intr = torch.as_tensor(trained.intrinsics) if args.own_camera else None
@@ -66,12 +67,9 @@ def run(args) -> int:
         rgb = to_uint8(img["rgb"])
         Image.fromarray(rgb).save(out / "rgb" / f"{i + 1:05d}.png")
         Image.fromarray(normals_to_rgb(img["normal"], img["mask"])).save(out / "normal" / f"{i + 1:05d}.png")
-        frames.append(np.concatenate([rgb, normals_to_rgb(img["normal"], img["mask"])], 1))
-    if args.video:
-        try:
-            import imageio.v2 as imageio
-            imageio.mimsave(args.video, frames, fps=25, macro_block_size=1)
-        except (ImportError, RuntimeError, ValueError) as err:
-            raise ImavatarError(f"--video {args.video}: could not write an mp4 ({err}); install imageio-ffmpeg") from None
+        if video is not None:
+            video.add(np.concatenate([rgb, normals_to_rgb(img["normal"], img["mask"])], 1))
+    if video is not None:
+        video.close()
     print(f"rendered {len(items)} frames to {out}")
     return 0

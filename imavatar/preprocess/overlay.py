@@ -12,7 +12,8 @@ from PIL import Image
 from ..data.camera import project
 from ..errors import ImavatarError
 from ..morphable.head import MorphableHead
-from .preview import draw_cell, grid, write_mp4
+from ..video_writer import write_mp4
+from .preview import draw_cell, grid
 
 PREVIEW_KINDS = ("png", "mp4", "both")
 

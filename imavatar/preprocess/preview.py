@@ -47,31 +47,3 @@ def grid(cells: list[Image.Image], columns: int = 4) -> Image.Image:
     for i, c in enumerate(cells):
         out.paste(c, ((i % columns) * W, (i // columns) * H))
     return out
-
-
-def write_mp4(path, frames, fps: float) -> int:
-    """Write RGB frames (PIL images or [H, W, 3] uint8, one size) as an H.264 mp4 -> frame count.
-
-    Frames are padded with black to a multiple of 16 pixels (the encoder's block size), so
-    they are never resampled.
-    """
-    import imageio_ffmpeg
-
-    writer, count, size = None, 0, None
-    try:
-        for frame in frames:
-            img = np.asarray(frame, dtype=np.uint8)
-            if size is None:
-                H, W = img.shape[:2]
-                size = (-(-H // 16) * 16, -(-W // 16) * 16)
-                writer = imageio_ffmpeg.write_frames(str(path), (size[1], size[0]), fps=float(fps), quality=7,
-                                                     macro_block_size=16, pix_fmt_out="yuv420p")
-                writer.send(None)
-            padded = np.zeros(size + (3,), np.uint8)
-            padded[:img.shape[0], :img.shape[1]] = img[..., :3]
-            writer.send(padded)
-            count += 1
-    finally:
-        if writer is not None:
-            writer.close()
-    return count

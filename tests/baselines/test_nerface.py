@@ -10,8 +10,8 @@ from PIL import Image
 from imavatar.baselines.nerface import DEFAULT_LATENT, NerfaceAvatar
 from imavatar.cli import main
 from imavatar.extract.avatar_mesh import AvatarGeometry
-from imavatar.train.config import TrainConfig
 from imavatar.methods import build_avatar
+from imavatar.train.config import TrainConfig
 from imavatar.train.model_io import load_trained_avatar
 from imavatar.train.trainer import Trainer
 

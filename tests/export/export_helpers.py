@@ -77,9 +77,9 @@ def make_checkpoint(path: Path, spec: HeadSpec, sparse: bool = True, seed: int =
 
     sparse: switch eye_r off (softmax logit -40) as training against FLAME's sparse weights
     would, so four skinning influences carry the whole weight."""
+    from imavatar.methods import build_avatar
     from imavatar.render.config import TracerConfig
     from imavatar.train.checkpoint import save_checkpoint
-    from imavatar.methods import build_avatar
 
     torch.manual_seed(seed)
     avatar = build_avatar(spec, "cpu")

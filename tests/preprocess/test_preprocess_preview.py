@@ -11,7 +11,7 @@ from imavatar.errors import ImavatarError
 from imavatar.morphable.head import MorphableHead
 from imavatar.morphable.subject import resolve_subject
 from imavatar.preprocess.overlay import mesh_uv, overlay_cells, write_previews
-from imavatar.preprocess.preview import write_mp4
+from imavatar.video_writer import write_mp4
 from imavatar.preprocess.tracking import Track
 
 S, M = 100, 7  # crops smaller than 128 px are drawn 2x: 200 px cells, padded to 208 in the video
