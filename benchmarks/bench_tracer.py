@@ -22,7 +22,7 @@ from imavatar.fields import BlobSDF
 from imavatar.morphable import MorphableHead
 from imavatar.models import ImplicitAvatar
 from imavatar.render import Rays, Renderer, render_image
-from imavatar.render.dense import Marcher
+from imavatar.render.march import Marcher
 
 
 def _head(k: int = 0) -> tuple[MorphableHead, str]:

@@ -62,7 +62,7 @@ def _measure(source, seconds: float) -> tuple[dict, str]:
     from viewer.camera import framing_focal, parse_camera
     from imavatar.gl import egl_context
     from viewer.params import AvatarState
-    from viewer.renderer import Renderer
+    from viewer.gpu_renderer import Renderer
     from viewer.source import GroundTruthSource
 
     camera = parse_camera(None, framing_focal(source.mesh().vertices))

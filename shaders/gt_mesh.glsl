@@ -1,5 +1,5 @@
 #version 330
-// The ground-truth renderer's mesh pass (data/raster.py MeshRasterizer): Lambertian shading of vertex colours
+// The ground-truth renderer's mesh pass (data/gt_render.py MeshRasterizer): Lambertian shading of vertex colours
 // under up to four directional lights into supersampled colour and geometry (normal, z-distance)
 // targets. Vertices arrive in camera coordinates.
 

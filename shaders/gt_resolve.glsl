@@ -1,5 +1,5 @@
 #version 330
-// The ground-truth renderer's resolve pass (data/raster.py MeshRasterizer): one fragment per output pixel
+// The ground-truth renderer's resolve pass (data/gt_render.py MeshRasterizer): one fragment per output pixel
 // averages its s x s block (colour) and picks the block's centre sample (geometry, coverage).
 
 #if defined VERTEX_SHADER

@@ -1,5 +1,5 @@
 #version 330
-// Triangle ids of a mesh (render/raster.py GLRasterizer, the fast tracer's seeds): 1 + gl_PrimitiveID
+// Triangle ids of a mesh (render/triangle_ids.py GLRasterizer, the fast tracer's seeds): 1 + gl_PrimitiveID
 // per pixel into an integer texture, 0 = background.
 
 #if defined VERTEX_SHADER

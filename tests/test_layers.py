@@ -15,8 +15,8 @@ ROOT = Path(__file__).resolve().parents[1]
 _MORPHABLE_CORE = ["imavatar.morphable." + m for m in
                    ("spec", "lbs", "params", "head", "flame", "safe_pickle", "subdivide")]
 _VIEWER = ["viewer." + m for m in (
-    "params", "camera", "geometry", "shading", "sequence", "distribution", "raster", "source", "render_worker",
-    "checkpoint", "renderer", "implicit", "output", "headless", "ui", "window", "app", "__main__")]
+    "params", "camera", "geometry", "shading", "sequence", "distribution", "reference_raster", "source", "render_worker",
+    "checkpoint", "gpu_renderer", "implicit", "output", "headless", "ui", "window", "app", "__main__")]
 
 LAYERS = [
     ["imavatar", "imavatar.errors", "imavatar.gl", "imavatar.mesh_utils", "imavatar.video_writer"],

@@ -4,12 +4,12 @@ Modules, each importing only the ones before it:
   params, camera, geometry, shading   slider state by name, orbit camera in the data's
                                       convention, mesh helpers, lighting constants (numpy)
   sequence, distribution              flame_params.json playback; training histograms
-  raster                              slow CPU reference rasteriser (test oracle; the ground-truth
+  reference_raster                    slow CPU reference rasteriser (test oracle; the ground-truth
                                       source's labelled stand-in for the implicit view)
   source, render_worker, checkpoint   where an avatar comes from: the ground-truth head or a
                                       trained checkpoint (its implicit renders in a child process);
                                       checkpoint.open_source turns the command line's SRC into one
-  renderer                            the one GPU render path, into an offscreen framebuffer
+  gpu_renderer                        the one GPU render path, into an offscreen framebuffer
                                       (its programs in shaders/, loaded by imavatar/gl.py)
   implicit                            progressive off-thread implicit renders (state machine)
   output                              screenshots, recordings, posed-mesh export

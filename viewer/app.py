@@ -25,7 +25,7 @@ def _size(text: str) -> tuple[int, int]:
 def build_parser() -> argparse.ArgumentParser:
     from imavatar.commands._options import add_trust_option
 
-    from .renderer import IMPLICIT_CHANNELS, VIEWS
+    from .gpu_renderer import IMPLICIT_CHANNELS, VIEWS
 
     p = argparse.ArgumentParser(prog="imavatar-view", description=DESCRIPTION,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)

@@ -20,7 +20,7 @@ from imavatar.gl import egl_context
 
 from .camera import OrbitCamera, parse_camera
 from .params import AvatarState, apply_sets, state_from_entry
-from .renderer import VIEWS, Renderer, implicit_display, implicit_size, view_layout
+from .gpu_renderer import VIEWS, Renderer, implicit_display, implicit_size, view_layout
 from .source import AvatarSource
 
 

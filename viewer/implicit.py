@@ -17,7 +17,7 @@ from typing import Callable
 
 from .camera import ViewCamera
 from .params import AvatarState
-from .renderer import implicit_size
+from .gpu_renderer import implicit_size
 from .source import AvatarSource, ImplicitImage
 
 DEFAULT_LEVELS = (32, 64, 128)  # longer image side of each refinement level; the last is "full"

@@ -195,7 +195,7 @@ class GroundTruthSource(HeadDrivenSource):
         super().__init__(name or spec.name, mesh, spec, self._reference_render, self.LABEL, distribution)
 
     def _reference_render(self, expression, pose, camera, cancel):
-        from .raster import Cancelled, render_reference
+        from .reference_raster import Cancelled, render_reference
 
         def check():
             if cancel is not None and cancel.is_set():

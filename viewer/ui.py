@@ -4,7 +4,7 @@ from __future__ import annotations
 from imgui_bundle import ImVec2, ImVec4, imgui
 
 from .params import EXPR_NAMES
-from .renderer import IMPLICIT_CHANNELS, VIEWS
+from .gpu_renderer import IMPLICIT_CHANNELS, VIEWS
 
 PANEL_WIDTH = 380  # the panel is a fixed column on the left; the view fills the rest of the window
 SLIDER_WIDTH = 170.0

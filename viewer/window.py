@@ -24,7 +24,7 @@ from .camera import OrbitCamera
 from .distribution import ParameterDistribution
 from .implicit import ProgressiveImplicit
 from .params import EXPR_NAMES, PARAM_NAMES, AvatarState, random_expression, slider_range
-from .renderer import Renderer, implicit_display, view_layout
+from .gpu_renderer import Renderer, implicit_display, view_layout
 from .source import AvatarSource
 
 STATUS_EVERY = 5  # frames between status-file writes

@@ -30,7 +30,7 @@ from . import images as io
 from .camera import DEFAULT_DISTANCE, default_world_mat, intrinsics_matrix, pixels_to_keypoints, project
 from .format import JSON_NAME, Frame, Sequence, bbox_from_keypoints, write_sequence
 from .output import replace_own_folder
-from .raster import MeshRasterizer
+from .gt_render import MeshRasterizer
 from .trajectory import MotionConfig, extrapolation_trajectory, magnitudes, train_trajectory
 
 MARKER = "synthetic"  # top-level json key that marks a folder written by this generator

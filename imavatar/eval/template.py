@@ -15,7 +15,7 @@ import numpy as np
 import torch
 
 from ..data.camera import project
-from ..data.raster import MeshRasterizer
+from ..data.gt_render import MeshRasterizer
 from ..morphable.head import MorphableHead
 from ..morphable.spec import HeadSpec
 from .evaluate import FramePrediction, evaluate_predictions, keypoint_note, open_eval_split

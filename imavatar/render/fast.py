@@ -11,8 +11,9 @@ the last refresh), rasterise triangle ids, and seed every ray from its mesh poin
 - other misses: one seeded correspondence at the depth of the nearest mesh point
   gives x_d* for the mask loss; frames where the mesh is not visible fall back to
   the point closest to the bounding-sphere centre.
-A local window that starts inside the surface is handed to the dense tracer.
-The result has the same meaning as trace_dense's and is tested against it.
+A local window that starts inside the surface is marched uniformly over the whole ray.
+The result has the same meaning as trace_dense's and is tested against it; the two share
+only the building blocks of render/march.py.
 """
 from __future__ import annotations
 
@@ -27,8 +28,7 @@ from ..errors import ImavatarError
 from .coarse_mesh import CoarseMesh
 from .config import TracerConfig
 from .constraints import ray_basis, surface_constraints, surface_residual
-from .dense import (Marcher, MinTracker, Samples, TraceResult, finish_misses, sample_rays, secant_refine,
-                    trace_dense_flat)
+from .march import Marcher, MinTracker, TraceResult, finish_misses, sample_rays, secant_refine
 from .rays import Rays, sphere_intersection
 from .raycast import clamp_barycentric, ray_triangle
 
@@ -205,10 +205,14 @@ def trace_fast(avatar, cond, rays: Rays, mesh: CoarseMesh, rasterizer, cfg: Trac
         s = secant_refine(march, rows[keep], a.take(keep), b.take(keep), cfg.secant_steps)
         out.put(rows[keep], True, s.t, s.x_d, s.x_c, s.sdf, s.valid)
         deep = rows[first & ~entry]
-        if deep.numel():  # the window began inside the surface: the dense tracer decides
-            ref = trace_dense_flat(avatar, cond, o[deep], d[deep], frame[deep], cfg)
-            out.put(deep, ref.hit, ref.t, ref.x_d, ref.x_c, ref.sdf, ref.valid)
-            tracker.update(deep, Samples(ref.t, ref.x_d, ref.x_c, ref.sdf, ref.valid))
+        if deep.numel():  # the window began inside the surface: uniform samples over the whole ray decide
+            whole = Marcher(avatar, cond, o, d, frame, cfg.chunk)
+            crossed, a, b = sample_rays(whole, deep, t_near[deep], t_far[deep], cfg.n_samples, tracker, cfg.chunk * 8)
+            rows = deep[crossed]
+            entry = b.t <= t_near[rows]
+            out.put(rows[entry], True, b.t[entry], b.x_d[entry], b.x_c[entry], b.sdf[entry], b.valid[entry])
+            s = secant_refine(whole, rows[~entry], a.take(~entry), b.take(~entry), cfg.secant_steps)
+            out.put(rows[~entry], True, s.t, s.x_d, s.x_c, s.sdf, s.valid)
 
     if not need_misses:
         finish_misses(march, out, tracker, o, d, cfg, search_unseen=False)

@@ -19,10 +19,11 @@ from ..deform.base import frames_of
 from ..errors import ImavatarError
 from .coarse_mesh import CoarseMesh, build_coarse_mesh
 from .config import TracerConfig
-from .dense import TraceResult, trace_dense
+from .dense import trace_dense
+from .march import TraceResult
 from .fast import trace_fast
 from .implicit_grad import attach_nonsurface_gradient, attach_surface_gradient
-from .raster import make_rasterizer
+from .triangle_ids import make_rasterizer
 from .rays import Rays
 
 TRACERS = ("fast", "dense")  # the mesh-seeded fast path and the dense reference

@@ -22,7 +22,7 @@ from torch import Tensor
 from ..deform.base import frames_of
 from ..errors import ImavatarError
 from .config import TracerConfig
-from .dense import TraceResult
+from .march import TraceResult
 from .rays import Rays, sphere_intersection
 from .renderer import RayOutputs
 

@@ -20,7 +20,7 @@ from tqdm import tqdm
 
 from ..data.dataset import FrameDataset
 from ..data.locate import open_split, subject_of
-from ..data.rays import RayBatch, sample_rays
+from ..data.ray_sampling import RayBatch, sample_rays
 from ..errors import ImavatarError
 from ..morphable.flame import load_flame
 from ..morphable.spec import HeadSpec

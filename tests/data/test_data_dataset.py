@@ -10,7 +10,7 @@ from imavatar.data.camera import intrinsics_matrix, project
 from imavatar.data.dataset import FrameDataset
 from imavatar.data.format import read_sequence
 from imavatar.data.images import encode_normals
-from imavatar.data.rays import all_rays, bbox_pixel_range, sample_pixel_indices, sample_rays
+from imavatar.data.ray_sampling import all_rays, bbox_pixel_range, sample_pixel_indices, sample_rays
 from imavatar.data.splits import load_split
 from imavatar.errors import ImavatarError
 

@@ -9,7 +9,7 @@ import pytest
 import torch
 import trimesh
 
-from imavatar.data.raster import MeshRasterizer
+from imavatar.data.gt_render import MeshRasterizer
 from imavatar.data.synth import SynthConfig, generate, render_sequence, synthetic_intrinsics
 from imavatar.data.trajectory import extrapolation_trajectory, train_trajectory
 from imavatar.errors import ImavatarError

@@ -7,7 +7,7 @@ from imavatar.fields import SphereSDF, preset
 from imavatar.models import ImplicitAvatar
 from imavatar.render import Rays, Renderer, TracerConfig, build_coarse_mesh, trace_dense
 from imavatar.data.camera import gl_projection
-from imavatar.render.raster import CPURasterizer, GLRasterizer
+from imavatar.render.triangle_ids import CPURasterizer, GLRasterizer
 from imavatar.render.raycast import raycast_bruteforce
 
 

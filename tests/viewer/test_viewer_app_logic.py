@@ -10,7 +10,7 @@ from PIL import Image
 from viewer.camera import OrbitCamera
 from viewer.distribution import ParameterDistribution, distribution_from_sequence
 from viewer.params import AvatarState
-from viewer.renderer import Renderer
+from viewer.gpu_renderer import Renderer
 from viewer.sequence import Player
 from viewer.window import ViewerApp
 

@@ -12,7 +12,7 @@ from imavatar.train.model_io import load_trained_avatar
 from viewer.camera import OrbitCamera
 from viewer.checkpoint import load_checkpoint_source
 from viewer.params import AvatarState, apply_sets
-from viewer.renderer import Renderer
+from viewer.gpu_renderer import Renderer
 
 MESH_RES = 32
 
@@ -75,7 +75,7 @@ def test_implicit_view_and_training_histograms(source):
 
 def test_headless_side_view_of_a_checkpoint(gl_ctx, source):
     from viewer.headless import HeadlessViewer
-    from viewer.renderer import implicit_display, implicit_size
+    from viewer.gpu_renderer import implicit_display, implicit_size
 
     hv = HeadlessViewer(source, (64, 32), ctx=gl_ctx, implicit_resolution=16)
     s, cam = AvatarState(), OrbitCamera()

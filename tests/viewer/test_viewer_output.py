@@ -6,7 +6,7 @@ import trimesh
 from imavatar.errors import ImavatarError
 from viewer.output import Recorder, export_mesh, next_free, save_png
 from viewer.params import AvatarState, apply_sets
-from viewer.renderer import Renderer
+from viewer.gpu_renderer import Renderer
 
 
 @pytest.mark.parametrize("suffix", [".ply", ".obj", ".glb"])

@@ -12,8 +12,8 @@ from viewer.camera import OrbitCamera, framing_focal
 from imavatar.mesh_utils import vertex_normals
 from viewer.headless import HeadlessViewer
 from viewer.params import AvatarState, apply_sets
-from viewer.raster import normal_image, rasterize, render_reference
-from viewer.renderer import Renderer, implicit_display, implicit_size, view_layout
+from viewer.reference_raster import normal_image, rasterize, render_reference
+from viewer.gpu_renderer import Renderer, implicit_display, implicit_size, view_layout
 from imavatar.gl import ShaderError, load_program, shader_dir
 
 S = 128

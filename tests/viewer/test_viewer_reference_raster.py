@@ -6,7 +6,7 @@ import trimesh
 from viewer.camera import OrbitCamera, ViewCamera
 from imavatar.mesh_utils import vertex_normals
 from viewer.geometry import corner_pairs
-from viewer.raster import rasterize, render_reference
+from viewer.reference_raster import rasterize, render_reference
 
 
 def test_vertex_normals_of_a_sphere_are_radial_and_corner_pairs_sum_to_them():

@@ -7,7 +7,7 @@ import torch
 import trimesh
 
 from imavatar.data.camera import default_world_mat, intrinsics_matrix, pixel_grid, pixel_rays, project
-from imavatar.data.raster import Lights, MeshRasterizer
+from imavatar.data.gt_render import Lights, MeshRasterizer
 from imavatar.mesh_utils import vertex_normals
 from imavatar.errors import ImavatarError
 
