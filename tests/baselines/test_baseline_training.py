@@ -12,6 +12,8 @@ from imavatar.train.config import TrainConfig
 from imavatar.train.model_io import load_trained_avatar
 from imavatar.train.trainer import Trainer
 
+pytestmark = pytest.mark.gl
+
 # the unpatched trainer's FLAME loss reads E, P, W; D-Net's displacement term needs avatar.flame_loss
 FLAME_VIA_TRAINER = {"cnet", "fwdskin", "bmorph"}
 

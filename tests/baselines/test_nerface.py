@@ -96,6 +96,7 @@ def test_initial_level_set_is_the_initial_silhouette():
     assert abs(opacity - (1 - math.exp(-(L * L / 2 + math.pi ** 2 / 6) / S))) < 0.01 and 0.45 < opacity < 0.55
 
 
+@pytest.mark.gl
 def test_training_lowers_the_loss_and_reaches_field_and_frame_codes(tiny_dataset, tmp_path):
     trainer = Trainer(tiny_dataset, tmp_path / "run", tiny(rays=64), progress=False)
     assert isinstance(trainer.avatar, NerfaceAvatar)
@@ -118,6 +119,7 @@ def test_training_lowers_the_loss_and_reaches_field_and_frame_codes(tiny_dataset
     assert totals[-1] < 0.97 * totals[0]
 
 
+@pytest.mark.gl
 def test_checkpoint_round_trip_and_exact_resume(ckpt, trained, tiny_dataset, tmp_path):
     assert trained.method == "nerface" and isinstance(trained.avatar, NerfaceAvatar) and trained.step == 3
     assert trained.avatar.frame_latent_dim == DEFAULT_LATENT and trained.coarse_mesh is None
@@ -135,6 +137,7 @@ def test_checkpoint_round_trip_and_exact_resume(ckpt, trained, tiny_dataset, tmp
     assert torch.equal(straight.codes.latent, resumed.codes.latent)
 
 
+@pytest.mark.gl
 def test_eval_reports_image_normal_and_mesh_metrics_and_no_keypoints(trained, tiny_dataset):
     from imavatar.commands.eval import metrics_markdown
     from imavatar.eval.evaluate import evaluate
@@ -148,6 +151,7 @@ def test_eval_reports_image_normal_and_mesh_metrics_and_no_keypoints(trained, ti
     assert "not defined for nerface" in metrics_markdown(res, "nerface")
 
 
+@pytest.mark.gl
 def test_meshes_are_extracted_per_condition(trained, ckpt, tmp_path):
     import trimesh
 
@@ -169,6 +173,7 @@ def test_meshes_are_extracted_per_condition(trained, ckpt, tmp_path):
     assert len(trimesh.load(out).faces) > 50
 
 
+@pytest.mark.gl
 def test_render_command(ckpt, tiny_dataset, tmp_path):
     out = tmp_path / "render"
     assert main(["render", str(ckpt), "--data", str(tiny_dataset), "--out", str(out), "--max-frames", "2",
@@ -177,6 +182,7 @@ def test_render_command(ckpt, tiny_dataset, tmp_path):
     assert rgb.shape == (16, 16, 3) and rgb.std() > 0 and (out / "normal" / "00001.png").is_file()
 
 
+@pytest.mark.gl
 def test_viewer_implicit_view_and_labelled_rigid_mesh_view(ckpt):
     from imavatar.gl import egl_context
     from viewer.camera import OrbitCamera
@@ -205,6 +211,7 @@ def test_viewer_implicit_view_and_labelled_rigid_mesh_view(ckpt):
         ctx.release()
 
 
+@pytest.mark.gl
 def test_export_refuses_with_one_clear_line(ckpt, tmp_path, capsys):
     assert main(["export", str(ckpt), "--out", str(tmp_path / "a.glb"), "--res", "16", "--device", "cpu"]) == 2
     err = capsys.readouterr().err.strip()
@@ -212,6 +219,7 @@ def test_export_refuses_with_one_clear_line(ckpt, tmp_path, capsys):
     assert not (tmp_path / "a.glb").exists()
 
 
+@pytest.mark.gl
 def test_reproduce_grid_with_nerface(tmp_path):
     out = tmp_path / "repro"
     assert main(["reproduce", "--subjects", "builtin:0..0", "--iters-per-run", "2", "--out", str(out),

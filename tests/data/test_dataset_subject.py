@@ -4,11 +4,14 @@ import json
 import shutil
 
 import numpy as np
+import pytest
 
 from imavatar.data.locate import open_split
 from imavatar.morphable.builtin import build_builtin_head
 from imavatar.morphable.subject import SPACE_SUBJECT
 from imavatar.train.trainer import training_subject
+
+pytestmark = pytest.mark.gl
 
 
 def _recorded_as(tmp_path, tiny_dataset, subject: str, shape_params: np.ndarray):

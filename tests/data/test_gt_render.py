@@ -38,6 +38,7 @@ def _sphere_truth(world_mat, K):
     return closest.reshape(S, S), (x / R).reshape(S, S, 3), (4.0 - x[:, 2]).reshape(S, S)
 
 
+@pytest.mark.gl
 def test_sphere_matches_analytic_silhouette_depth_and_normals(rasterizer):
     ico = trimesh.creation.icosphere(subdivisions=4, radius=R)
     world_mat, K = _camera()
@@ -61,6 +62,7 @@ def test_sphere_matches_analytic_silhouette_depth_and_normals(rasterizer):
     assert uv.tolist() == [S / 2, S / 2]
 
 
+@pytest.mark.gl
 def test_inward_faces_give_the_same_normals(rasterizer):
     ico = trimesh.creation.icosphere(subdivisions=3, radius=R)
     world_mat, K = _camera()
@@ -72,6 +74,7 @@ def test_inward_faces_give_the_same_normals(rasterizer):
     assert a.normal[a.mask][:, 2].min() > 0  # every visible normal faces the camera
 
 
+@pytest.mark.gl
 def test_lambertian_shading_and_antialiasing(rasterizer):
     ico = trimesh.creation.icosphere(subdivisions=4, radius=R)
     world_mat, K = _camera()
@@ -94,6 +97,7 @@ def test_lambertian_shading_and_antialiasing(rasterizer):
     assert ((lum > 0.05) & (lum < 0.95) & ~interior & ~m).any()
 
 
+@pytest.mark.gl
 def test_renderer_is_deterministic_and_checks_arguments(rasterizer):
     ico = trimesh.creation.icosphere(subdivisions=2, radius=R)
     world_mat, K = _camera()
@@ -113,6 +117,7 @@ def test_vertex_normals_of_a_sphere_are_radial():
     assert np.degrees(np.arccos(np.clip((n * radial).sum(-1), -1, 1))).max() < 1.0  # area weighting on an icosphere: ~0.7 deg
 
 
+@pytest.mark.gl
 @pytest.mark.parametrize("size,s", [((24, 40), 3), ((17, 17), 5), ((9, 12), 1)])
 def test_gpu_resolve_equals_the_numpy_reference(size, s):
     """The full-screen resolve pass against reading every sample back (non-square, several s)."""

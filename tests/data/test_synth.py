@@ -38,6 +38,7 @@ def _walk(root: Path) -> list[str]:
     return sorted(str(p.relative_to(root)) for p in root.rglob("*") if p.is_file())
 
 
+@pytest.mark.gl
 def test_layout_and_format(synth_dir):
     train = read_sequence(synth_dir / "train", check_images="full")
     test = read_sequence(synth_dir / "test", check_images="full")
@@ -59,6 +60,7 @@ def test_layout_and_format(synth_dir):
     assert {"normal", "normal_mask", "depth"} <= set(ds[0])
 
 
+@pytest.mark.gl
 def test_gt_matches_an_independent_ray_caster(synth_dir, ellipsoid_head):
     """Mask = silhouette, normals = interpolated mesh normals, depth = z-distance, mesh = posed head."""
     seq = read_sequence(synth_dir / "test")
@@ -94,6 +96,7 @@ def test_gt_matches_an_independent_ray_caster(synth_dir, ellipsoid_head):
     np.testing.assert_allclose(item["depth"].numpy().reshape(-1)[both], depth_ref, atol=1e-4)
 
 
+@pytest.mark.gl
 def test_keypoints_land_inside_the_face_mask(synth_dir):
     for split in ("train", "test"):
         seq = read_sequence(synth_dir / split)
@@ -109,6 +112,7 @@ def test_keypoints_land_inside_the_face_mask(synth_dir):
             assert (uv[:, 0] > x0).all() and (uv[:, 0] < x1).all() and (uv[:, 1] > y0).all() and (uv[:, 1] < y1).all()
 
 
+@pytest.mark.gl
 def test_train_and_test_ranges(synth_dir):
     cfg = CFG.motion
     tr = read_sequence(synth_dir / "train", check_images="none")
@@ -152,6 +156,7 @@ def test_trajectories_at_default_lengths():
     assert (np.abs(texpr[:, cfg.train_expr_components:]).sum(1) > 0).all()  # components unseen in training
 
 
+@pytest.mark.gl
 def test_same_seed_same_bytes(tmp_path, ellipsoid_head):
     cfg = SynthConfig(resolution=24, train_frames=3, test_frames=2, seed=5)
     generate(tmp_path / "a", ellipsoid_head, cfg, progress=False)
@@ -165,6 +170,7 @@ def test_same_seed_same_bytes(tmp_path, ellipsoid_head):
     assert (tmp_path / "a/train/flame_params.json").read_bytes() != (tmp_path / "c/train/flame_params.json").read_bytes()
 
 
+@pytest.mark.gl
 def test_refuses_to_overwrite(tmp_path, ellipsoid_head):
     cfg = SynthConfig(resolution=16, train_frames=1, test_frames=1)
     (tmp_path / "mine" / "train").mkdir(parents=True)
@@ -187,6 +193,7 @@ def test_intrinsics_frame_the_head():
     assert f * 1.0 / 4 <= 0.48 + 1e-6
 
 
+@pytest.mark.gl
 def test_cli_synth_then_check(tmp_path, ellipsoid_head, capsys):
     spec_file = tmp_path / "head.npz"
     ellipsoid_head.save_npz(spec_file)
@@ -210,6 +217,7 @@ def test_cli_synth_then_check(tmp_path, ellipsoid_head, capsys):
     assert main(["check", str(tmp_path / "nothing")]) == 2
 
 
+@pytest.mark.gl
 def test_default_subject_is_the_builtin_head(tmp_path, capsys):
     """`imavatar synth` without --subject renders builtin:0; its GT agrees with the ray caster."""
     out = tmp_path / "bench"

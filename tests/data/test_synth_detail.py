@@ -28,6 +28,7 @@ def _files(root):
     return sorted(str(p.relative_to(root)) for p in root.rglob("*") if p.is_file())
 
 
+@pytest.mark.gl
 def test_detail_none_renders_the_head_as_the_plain_generator_does(tmp_path, ellipsoid_head):
     """generate(detail="none") = render_sequence of the plain MorphableHead, byte for byte, no extra keys."""
     cfg = SynthConfig(resolution=24, train_frames=3, test_frames=2, seed=4, detail="none")
@@ -121,6 +122,7 @@ def test_detail_is_deterministic_per_subject():
     assert a.shape != c.shape or not torch.equal(a, c)
 
 
+@pytest.mark.gl
 def test_synth_full_records_the_base_head_and_renders_the_subject(tmp_path, subject):
     cfg = SynthConfig(resolution=24, train_frames=1, test_frames=1, detail="full")
     generate(tmp_path / "d", build_builtin_head(0), cfg, progress=False)

@@ -10,6 +10,8 @@ from imavatar.data.synth import SynthConfig, generate
 from imavatar.eval.template import evaluate_template
 from imavatar.morphable import build_builtin_head
 
+pytestmark = pytest.mark.gl
+
 
 @pytest.fixture(scope="module")
 def datasets(tmp_path_factory) -> dict:

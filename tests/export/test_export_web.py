@@ -1,12 +1,12 @@
 """The export in real clients: the Khronos glTF-Validator and three.js in headless Chromium.
 
-Both need scripts/setup_web.sh (Chromium, and the npm packages in tests/export/web).
+Both need scripts/setup_web.sh (Chromium, and the npm packages in tests/export/web). The
+screenshots stay in pytest's tmp_path (pytest keeps the last three runs' folders).
 """
 from __future__ import annotations
 
 import functools
 import json
-import shutil
 import subprocess
 import threading
 from http.server import SimpleHTTPRequestHandler, ThreadingHTTPServer
@@ -18,6 +18,7 @@ from export_helpers import CHROMIUM, WEB, have_web
 from PIL import Image
 from test_export_numeric import export, write_flame_params
 
+pytestmark = pytest.mark.browser
 READY, WHY = have_web()
 needs_web = pytest.mark.skipif(not READY, reason=WHY)
 SIZE = 256
@@ -90,10 +91,6 @@ def test_threejs_renders_expression_and_jaw(tmp_path, server, head_npz, head_spe
     profile = tmp_path / "profile"
     neutral = screenshot(base, tmp_path / "neutral.png", profile)
     posed = screenshot(base + "&expr=2.0&jaw=0.35", tmp_path / "expr_jaw.png", profile)
-    out = Path(__file__).parent / "output"
-    out.mkdir(exist_ok=True)
-    for name in ("neutral.png", "expr_jaw.png"):
-        shutil.copy(tmp_path / name, out / name)
     assert neutral.shape == (SIZE, SIZE, 3)
     assert (neutral.sum(-1) > 30).mean() > 0.3, "the head did not render"
 

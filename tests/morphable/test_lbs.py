@@ -124,3 +124,13 @@ def test_spec_validation_names_the_field(toy_spec):
     w[0] = 0.5
     with pytest.raises(ImavatarError, match="weights"):
         HeadSpec.from_arrays(dict(arrays, weights=w))
+
+
+def test_the_skinning_math_loads_without_the_built_in_heads_mesh_tools():
+    import subprocess
+    import sys
+
+    code = ("import sys, imavatar.morphable.lbs, imavatar.morphable.head; "
+            "assert 'skimage' not in sys.modules, 'scikit-image was imported'; "
+            "from imavatar.morphable import EXPRESSION_NAMES; assert len(EXPRESSION_NAMES) == 50")
+    subprocess.run([sys.executable, "-c", code], check=True)

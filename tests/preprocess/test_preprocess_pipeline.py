@@ -107,6 +107,7 @@ def synthetic(tmp_path_factory):
     return spec, read_sequence(out / "train", check_images="none")
 
 
+@pytest.mark.gl
 @needs_mediapipe
 def test_mapping_agrees_with_the_heads_own_landmarks(synthetic):
     """On renders of the built-in head the mapped face-mesh points land on the head's 68 landmarks:
@@ -125,6 +126,7 @@ def test_mapping_agrees_with_the_heads_own_landmarks(synthetic):
         assert e[:17].mean() < 0.12 and e[17:27].mean() < 0.1  # jaw line and brows follow other conventions
 
 
+@pytest.mark.gl
 @needs_mediapipe
 def test_whole_command_on_a_short_video(tmp_path, synthetic, capsys):
     import imageio.v2 as imageio

@@ -18,6 +18,7 @@ def _icosphere_mesh():
     return v, torch.tensor(m.faces, dtype=torch.long)
 
 
+@pytest.mark.gl
 def test_gl_rasterizer_matches_the_cpu_ray_caster(camera):
     world_mat, K = camera(32)
     v, f = _icosphere_mesh()
@@ -29,6 +30,7 @@ def test_gl_rasterizer_matches_the_cpu_ray_caster(camera):
     assert same > 0.97  # ties only on shared edges
 
 
+@pytest.mark.gl
 def test_gl_rasterizer_draws_on_a_given_context_and_restores_its_framebuffer(camera):
     from imavatar.gl import egl_context
     ctx = egl_context("tests")
@@ -79,6 +81,7 @@ def _agreement(dense, fast):
     return (dense.hit == fast.hit).float().mean().item(), (dense.t - fast.t)[both].abs().max().item()
 
 
+@pytest.mark.gl
 def test_fast_path_agrees_with_the_dense_tracer(camera, deformed_scene):
     av, cond = deformed_scene
     S = 32
@@ -99,6 +102,7 @@ def test_fast_path_agrees_with_the_dense_tracer(camera, deformed_scene):
     assert (cpu.hit == ref_hit).float().mean() >= 0.98
 
 
+@pytest.mark.gl
 def test_fast_path_on_arbitrary_pixels_and_empty_scenes(camera, deformed_scene, toy_head):
     av, cond = deformed_scene
     world_mat, K = camera(40)
@@ -115,6 +119,7 @@ def test_fast_path_on_arbitrary_pixels_and_empty_scenes(camera, deformed_scene, 
         Renderer(av, "fast").trace(Rays(o, d), cond)
 
 
+@pytest.mark.gl
 def test_stale_mesh_still_traces_correctly_and_is_refreshed(camera, toy_head):
     av = ImplicitAvatar(toy_head, preset("cpu"), geometry=SphereSDF(0.5, feature_dim=32))
     cond = av.canonical_condition()

@@ -20,6 +20,7 @@ def _field_grads(av):
             for name, module in (("geometry", av.geometry), ("deformation", av.deformer), ("texture", av.texture))}
 
 
+@pytest.mark.gl
 @pytest.mark.parametrize("method", ["fast", "dense"])
 def test_training_step_reaches_all_three_fields(camera, toy_head, method):
     torch.manual_seed(0)
@@ -45,6 +46,7 @@ def test_training_step_reaches_all_three_fields(camera, toy_head, method):
     assert all(g > 0 for g in grads.values()), grads
 
 
+@pytest.mark.gl
 def test_eval_outputs_are_detached_and_images_follow_conventions(camera, toy_head):
     av = ImplicitAvatar(toy_head, preset("cpu"), geometry=SphereSDF(0.5, feature_dim=32))
     cond = av.canonical_condition()
@@ -73,6 +75,7 @@ def test_bake_gives_per_vertex_fields(toy_head):
     assert ((baked["normal"] * verts).sum(-1) > 0).float().mean() > 0.9
 
 
+@pytest.mark.gl
 def test_latent_code_conditions_geometry(camera, toy_head):
     torch.manual_seed(0)
     av = ImplicitAvatar.from_preset(toy_head, "cpu", latent_dim=4)

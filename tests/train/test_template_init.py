@@ -65,6 +65,7 @@ def test_flame_distance_is_zero_on_the_template_and_pulls_towards_it(surface):
     assert float(fd) == pytest.approx(float((grad[0] * len(pts) * n0[0]).sum()), rel=0.05)
 
 
+@pytest.mark.gl
 @pytest.mark.parametrize("init, distance", [("template", 10.0), ("sphere", 0.0)])
 def test_every_init_trains_saves_resumes_and_evaluates(tiny_dataset, tmp_path, init, distance, monkeypatch):
     from imavatar.eval.evaluate import evaluate
@@ -86,6 +87,7 @@ def test_every_init_trains_saves_resumes_and_evaluates(tiny_dataset, tmp_path, i
     assert metrics["frames"] == 1
 
 
+@pytest.mark.gl
 def test_sphere_init_keeps_the_papers_start(tiny_dataset, tmp_path):
     trainer = Trainer(tiny_dataset, tmp_path / "run", tiny_config(init="sphere"), progress=False)
     torch.manual_seed(0)

@@ -13,6 +13,8 @@ from imavatar.train.trainer import Trainer
 
 from checkpoint_faults import fill_disk
 
+pytestmark = pytest.mark.gl
+
 
 def tiny_config(**kw) -> TrainConfig:
     # the loop's own tests start from the sphere without warm-up or distance term (test_template_init.py has those)

@@ -45,6 +45,7 @@ def test_player_timeline():
     assert p.frame == 0  # play at the end restarts
 
 
+@pytest.mark.gl
 def test_sequence_is_followed_and_sliders_override_it(tmp_path, gl_ctx, test_source, seq_path):
     app = ViewerApp(test_source, Renderer(gl_ctx, test_source), AvatarState(), OrbitCamera(), None,
                     _args(tmp_path, str(seq_path)))
@@ -62,6 +63,7 @@ def test_sequence_is_followed_and_sliders_override_it(tmp_path, gl_ctx, test_sou
     assert app.player.frame == 0 and app.state.get("expr0") == 0.0
 
 
+@pytest.mark.gl
 def test_buttons_reset_random_screenshot_export_record(tmp_path, gl_ctx, test_source):
     r = Renderer(gl_ctx, test_source)
     app = ViewerApp(test_source, r, AvatarState(), OrbitCamera(), None, _args(tmp_path))
@@ -90,6 +92,7 @@ def test_buttons_reset_random_screenshot_export_record(tmp_path, gl_ctx, test_so
     assert not app.state.expression.any() and not app.state.pose.any()
 
 
+@pytest.mark.gl
 def test_training_distribution_gives_histograms_and_wider_ranges(tmp_path, gl_ctx, test_source, seq_path):
     dist = distribution_from_sequence(seq_path.parent)
     assert isinstance(dist, ParameterDistribution) and dist.value_range("expr0") == (0.0, 3.0)

@@ -11,6 +11,8 @@ from viewer.headless import HeadlessViewer
 from viewer.params import AvatarState, apply_sets
 from viewer.source import GroundTruthSource
 
+pytestmark = pytest.mark.gl
+
 S = 160
 MOUTH = slice(48, 68)  # the 68-point convention: 48..67 outline the lips
 NOSE_TIP, BROWS = 30, slice(17, 27)

@@ -42,6 +42,7 @@ def source(ckpt):
     src.close()
 
 
+@pytest.mark.gl
 def test_gpu_skinning_equals_the_librarys_baked_morphing(gl_ctx, ckpt, source):
     from imavatar.extract.avatar_mesh import bake_mesh, posed_vertices
 
@@ -73,6 +74,7 @@ def test_implicit_view_and_training_histograms(source):
     assert big.rgb.shape == (24, 32, 3) and abs(big.mask.mean() - img.mask.mean()) < 0.1
 
 
+@pytest.mark.gl
 def test_headless_side_view_of_a_checkpoint(gl_ctx, source):
     from viewer.headless import HeadlessViewer
     from viewer.gpu_renderer import implicit_display, implicit_size

@@ -16,6 +16,7 @@ def _png(path) -> np.ndarray:
     return np.asarray(Image.open(path).convert("RGB"))
 
 
+@pytest.mark.gl
 def test_one_state_to_png_is_the_headless_viewer_render(tmp_path, spec_file, test_source, gl_ctx):
     out = tmp_path / "shot.png"
     rc = main([str(spec_file), "--headless", "--view", "mesh", "--set", "expr0=2.5", "--set", "jaw_pitch=0.35",
@@ -28,6 +29,7 @@ def test_one_state_to_png_is_the_headless_viewer_render(tmp_path, spec_file, tes
     np.testing.assert_array_equal(img, HeadlessViewer(test_source, (96, 80), ctx=gl_ctx).render(state, cam, "mesh"))
 
 
+@pytest.mark.gl
 def test_script_renders_numbered_pngs(tmp_path, spec_file):
     script = tmp_path / "states.json"
     script.write_text(json.dumps([{"expr0": 0.0}, {"expr0": 3.0, "jaw_pitch": 0.3}, {"view": "normals"},
@@ -40,6 +42,7 @@ def test_script_renders_numbered_pngs(tmp_path, spec_file):
     assert all(not np.array_equal(imgs[0], im) for im in imgs[1:])
 
 
+@pytest.mark.gl
 def test_sequence_renders_every_frame_and_honours_overrides(tmp_path, spec_file, make_sequence):
     seq = make_sequence(tmp_path / "seq", [np.eye(50)[0] * v for v in (0, 2, 2)], [np.zeros(15)] * 3)
     out = tmp_path / "frames"
@@ -77,6 +80,7 @@ def test_bad_arguments_give_one_clear_line(capsys, tmp_path, spec_file, argv, fr
     assert not (tmp_path / "x.png").exists()
 
 
+@pytest.mark.gl
 def test_implicit_view_of_the_ground_truth_head_is_its_reference_raster(tmp_path, spec_file):
     out = tmp_path / "implicit.png"
     assert main([str(spec_file), "--headless", "--view", "implicit", "--implicit-res", "32", "--size", "64x64",
@@ -111,6 +115,7 @@ def test_window_without_display_points_to_headless(capsys, monkeypatch, spec_fil
     assert rc == 2 and "no display" in err and "--headless" in err
 
 
+@pytest.mark.gl
 def test_headless_needs_out_and_a_fitting_suffix(capsys, tmp_path, spec_file):
     rc, err = _run(capsys, [str(spec_file), "--headless"])
     assert rc == 2 and "--out" in err

@@ -48,6 +48,7 @@ def test_joint_proxy_gives_the_heads_transforms(test_spec, test_source):
         np.testing.assert_allclose(f, f_ref[0].numpy(), atol=1e-6)
 
 
+@pytest.mark.gl
 def test_shader_lbs_equals_torch_lbs(viewer, test_source):
     """Skinned positions read back from the float framebuffer == lbs.morph_points."""
     rng = np.random.default_rng(0)
@@ -71,6 +72,7 @@ def _compare_to_reference(gpu: np.ndarray, ref: np.ndarray, mask_gpu, mask_ref):
     assert np.mean(diff <= 2) > 0.995 and diff.max() <= 40
 
 
+@pytest.mark.gl
 def test_mesh_view_matches_cpu_skinning_and_projection(viewer, test_source, camera):
     """GPU skin + GL projection == torch LBS + the library's camera projection (CPU raster)."""
     s = _state(expr0=2.5, jaw_pitch=0.35, neck_yaw=-0.4)
@@ -86,6 +88,7 @@ def test_mesh_view_matches_cpu_skinning_and_projection(viewer, test_source, came
     _compare_to_reference(gpu_n, ref_n, np.any(gpu_n != bg, -1), ref["mask"])
 
 
+@pytest.mark.gl
 def test_identical_state_gives_identical_pixels_whatever_came_before(viewer, camera):
     a = _state(expr0=2.5, jaw_pitch=0.35)
     first = viewer.render(a, camera)
@@ -109,6 +112,7 @@ def _affected_mask(source, s0, s1, camera) -> np.ndarray:
     return ndimage.binary_dilation(cover, iterations=1), moved
 
 
+@pytest.mark.gl
 @pytest.mark.parametrize("change", [{"expr0": 2.5}, {"jaw_pitch": 0.35}])
 def test_a_slider_changes_the_image_where_and_only_where_expected(viewer, test_source, camera, change):
     neutral = AvatarState()
@@ -124,6 +128,7 @@ def test_a_slider_changes_the_image_where_and_only_where_expected(viewer, test_s
     assert moved.mean() < 0.5
 
 
+@pytest.mark.gl
 def test_side_view_is_implicit_left_and_mesh_right(gl_ctx, test_source, camera):
     W, H = 160, 96
     hv = HeadlessViewer(test_source, (W, H), ctx=gl_ctx, implicit_resolution=48)
@@ -142,6 +147,7 @@ def test_side_view_is_implicit_left_and_mesh_right(gl_ctx, test_source, camera):
     np.testing.assert_array_equal(side[:, :vp[0]], pic[rows.astype(int)][:, cols.astype(int)])
 
 
+@pytest.mark.gl
 def test_shader_compile_errors_are_clear(gl_ctx, tmp_path, test_source):
     for f in shader_dir().glob("*.glsl"):
         shutil.copy(f, tmp_path / f.name)
@@ -158,6 +164,7 @@ def test_shader_compile_errors_are_clear(gl_ctx, tmp_path, test_source):
         load_program(gl_ctx, "mesh", tmp_path)
 
 
+@pytest.mark.gl
 def test_culling_is_automatic_for_closed_meshes_and_changes_no_pixel(gl_ctx, test_source, camera):
     from viewer.geometry import closed_orientation
 

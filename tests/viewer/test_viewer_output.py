@@ -9,6 +9,7 @@ from viewer.params import AvatarState, apply_sets
 from viewer.gpu_renderer import Renderer
 
 
+@pytest.mark.gl
 @pytest.mark.parametrize("suffix", [".ply", ".obj", ".glb"])
 def test_export_posed_mesh_round_trips(tmp_path, gl_ctx, test_source, suffix):
     r = Renderer(gl_ctx, test_source)

@@ -23,8 +23,9 @@ from viewer.params import AvatarState
 from viewer.ui import PANEL_WIDTH
 
 REPO = Path(__file__).resolve().parents[2]
-pytestmark = pytest.mark.skipif(not (shutil.which("Xvfb") and shutil.which("xdotool") and shutil.which("import")),
-                                reason="needs Xvfb, xdotool and imagemagick's import")
+pytestmark = [pytest.mark.gl,
+              pytest.mark.skipif(not (shutil.which("Xvfb") and shutil.which("xdotool") and shutil.which("import")),
+                                 reason="needs Xvfb, xdotool and imagemagick's import")]
 
 
 @pytest.fixture
