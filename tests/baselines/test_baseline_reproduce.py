@@ -17,6 +17,7 @@ def test_parse_subjects():
         parse_subjects("builtin:2..1")
 
 
+@pytest.mark.slow
 @pytest.mark.gl
 def test_reproduce_tiny_grid_writes_table_plot_grid_and_skips_finished_runs(tmp_path, capsys):
     out = tmp_path / "repro"

@@ -28,6 +28,7 @@ def tiny(method: str, **kw) -> TrainConfig:
     return TrainConfig(**base)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("method", BASELINES)
 def test_baseline_trains_round_trips_and_evaluates(method, tiny_dataset, tmp_path):
     trainer = Trainer(tiny_dataset, tmp_path / "run", tiny(method), progress=False)

@@ -219,6 +219,7 @@ def test_export_refuses_with_one_clear_line(ckpt, tmp_path, capsys):
     assert not (tmp_path / "a.glb").exists()
 
 
+@pytest.mark.slow
 @pytest.mark.gl
 def test_reproduce_grid_with_nerface(tmp_path):
     out = tmp_path / "repro"

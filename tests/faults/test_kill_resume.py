@@ -14,7 +14,7 @@ from imavatar.train.checkpoint import load_checkpoint
 from imavatar.train.config import TrainConfig
 from imavatar.train.trainer import Trainer
 
-pytestmark = pytest.mark.gl
+pytestmark = [pytest.mark.gl, pytest.mark.slow]
 
 FLAGS = dict(resolution=32, rays=128, ckpt_every=1, val_every=1000, mesh_refresh_every=4, mesh_resolution=32,
              eikonal_points=32, lr=1e-3, init="sphere")

@@ -111,6 +111,7 @@ def test_the_cache_is_keyed_by_the_generators_code_version(tmp_path, monkeypatch
     assert len(calls) == 2 and len(list(tmp_path.glob("*2-changed.npz"))) == 1
 
 
+@pytest.mark.slow
 def test_a_corrupt_or_foreign_cache_file_is_rebuilt_with_a_warning(tmp_path, monkeypatch):
     monkeypatch.setenv(cache.ENV_VAR, str(tmp_path))
     monkeypatch.setattr(shape_space, "generator_version", lambda: "test-v")
