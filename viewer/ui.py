@@ -96,6 +96,16 @@ def draw_panel(app) -> None:
     flags = imgui.WindowFlags_.no_move | imgui.WindowFlags_.no_resize | imgui.WindowFlags_.no_collapse
     imgui.begin("imavatar-view", None, flags)
     _remember_window(app)
+    _view_section(app)
+    _expression_section(app)
+    _pose_section(app)
+    _camera_section(app)
+    _sequence_section(app)
+    imgui.end()
+
+
+def _view_section(app) -> None:
+    """What is shown: the source, timings, the view and the implicit channel, output buttons."""
     imgui.text(app.source.name)
     imgui.text(f"{app.fps:5.1f} fps  ({app.frame_ms:4.1f} ms/frame)  {app.renderer.num_vertices} vertices")
     imgui.text(f"view {app.view_size[0]}x{app.view_size[1]}")
@@ -112,6 +122,8 @@ def draw_panel(app) -> None:
         imgui.text_wrapped(f"mesh: {app.source.mesh_label}")
     _output_row(app)
 
+
+def _expression_section(app) -> None:
     if imgui.collapsing_header("Expression", imgui.TreeNodeFlags_.default_open):
         _, app.show_all_expr = imgui.checkbox("all 50", app.show_all_expr)
         imgui.same_line()
@@ -124,11 +136,15 @@ def draw_panel(app) -> None:
         for name, label in list(zip(EXPR_NAMES, app.source.expression_labels))[:shown]:
             param_slider(app, name, label)
 
+
+def _pose_section(app) -> None:
     if imgui.collapsing_header("Pose", imgui.TreeNodeFlags_.default_open):
         for joint, axes in POSE_SLIDERS:
             for axis in axes:
                 param_slider(app, f"{joint}_{axis}", f"{joint} {axis}")
 
+
+def _camera_section(app) -> None:
     if imgui.collapsing_header("Camera"):
         cam = app.camera
         imgui.text(f"yaw {cam.yaw:.1f}  pitch {cam.pitch:.1f}  dist {cam.distance:.2f}")
@@ -136,6 +152,8 @@ def draw_panel(app) -> None:
             app.reset_camera()
         imgui.text_wrapped("left drag: orbit   right/middle drag: pan   wheel: zoom")
 
+
+def _sequence_section(app) -> None:
     if app.player is not None and imgui.collapsing_header("Sequence", imgui.TreeNodeFlags_.default_open):
         player = app.player
         if _button(app, "pause" if player.playing else "play", "play"):
@@ -151,8 +169,6 @@ def draw_panel(app) -> None:
             imgui.text_wrapped("overriding: " + ", ".join(sorted(app.overrides)))
             if _button(app, "follow the sequence", "clear_overrides"):
                 app.clear_overrides()
-
-    imgui.end()
 
 
 def _remember_window(app) -> None:

@@ -231,9 +231,8 @@ def _camera_input(app: ViewerApp, imgui) -> bool:
 
 def run_window(args, source: AvatarSource, state: AvatarState, camera: OrbitCamera,
                distribution: ParameterDistribution | None) -> int:
+    """Open the window, then poll, update, draw and swap until it closes (or SIGTERM)."""
     check_display()
-    import ctypes
-
     from imgui_bundle import imgui  # before glfw: both ship a libglfw, imgui_bundle picks the right one
 
     import glfw
@@ -246,22 +245,9 @@ def run_window(args, source: AvatarSource, state: AvatarState, camera: OrbitCame
                             "use --headless to render to files")
     window = None
     try:
-        glfw.window_hint(glfw.CONTEXT_VERSION_MAJOR, 3)
-        glfw.window_hint(glfw.CONTEXT_VERSION_MINOR, 3)
-        glfw.window_hint(glfw.OPENGL_PROFILE, glfw.OPENGL_CORE_PROFILE)
-        glfw.window_hint(glfw.OPENGL_FORWARD_COMPAT, True)
-        W, H = args.size
-        window = glfw.create_window(W, H, f"imavatar-view - {source.name}", None, None)
-        if not window:
-            raise ImavatarError("could not create an OpenGL 3.3 window; use --headless to render to files")
-        glfw.make_context_current(window)
-        glfw.swap_interval(1)
+        window = _open_window(glfw, args.size, f"imavatar-view - {source.name}")
         ctx = moderngl.create_context()
-        imgui.create_context()
-        imgui.get_io().set_ini_filename("")
-        imgui.style_colors_dark()
-        imgui.backends.glfw_init_for_opengl(ctypes.cast(window, ctypes.c_void_p).value, True)
-        imgui.backends.opengl3_init("#version 330")
+        _start_imgui(imgui, window)
         renderer = Renderer(ctx, source, samples=args.samples)
         app = ViewerApp(source, renderer, state, camera, distribution, args, on_result=glfw.post_empty_event)
         status_path = Path(args.status_file) if args.status_file else None
@@ -281,30 +267,8 @@ def run_window(args, source: AvatarSource, state: AvatarState, camera: OrbitCame
                     glfw.wait_events_timeout(0.1)
                 now = time.perf_counter()
                 dt, last = now - last, now
-                app.fps = 0.9 * app.fps + 0.1 / max(dt, 1e-6) if app.fps else 1 / max(dt, 1e-6)
-                app.window_size = glfw.get_window_size(window)
-                fb = glfw.get_framebuffer_size(window)
-                panel = round(ui.PANEL_WIDTH * fb[0] / max(app.window_size[0], 1))  # HiDPI: framebuffer pixels
-                app.view_size = (fb[0] - panel, fb[1])
-                app.tick(time.monotonic())
-                imgui.backends.opengl3_new_frame()
-                imgui.backends.glfw_new_frame()
-                imgui.new_frame()
-                ui.draw_panel(app)
-                moving = imgui.is_any_item_active() or _camera_input(app, imgui) or imgui.is_mouse_down(0)
-                moving = moving or bool(app.player and app.player.playing)
-                ctx.screen.use()
-                ctx.viewport = (0, 0, *fb)
-                ctx.clear(0.0, 0.0, 0.0, 1.0)
-                if app.view_size[0] > 0 and app.view_size[1] > 0:
-                    picture = app.implicit_picture(app.view_size, moving)
-                    renderer.render(app.view, app.state, app.camera, app.view_size, picture)
-                    renderer.present(ctx.screen, (panel, 0, *app.view_size))
-                    if app.recorder is not None:
-                        app.recorder.add(renderer.read_pixels())
-                imgui.render()
-                ctx.screen.use()
-                imgui.backends.opengl3_render_draw_data(imgui.get_draw_data())
+                fb, panel, moving = _update(app, glfw, window, imgui, ui, dt)
+                _draw(app, renderer, ctx, imgui, fb, panel, moving)
                 app.frame_ms = 0.9 * app.frame_ms + 100 * (time.perf_counter() - now)
                 glfw.swap_buffers(window)
                 frame += 1
@@ -317,11 +281,73 @@ def run_window(args, source: AvatarSource, state: AvatarState, camera: OrbitCame
             app.progressive.close()
             if status_path is not None:
                 _write_json(status_path, {**app.status(frame), "closed": True})
-            imgui.backends.opengl3_shutdown()
-            imgui.backends.glfw_shutdown()
-            imgui.destroy_context()
+            _stop_imgui(imgui)
     finally:
         if window:
             glfw.destroy_window(window)
         glfw.terminate()
     return 0
+
+
+def _open_window(glfw, size: tuple[int, int], title: str):
+    """A GLFW window with a current OpenGL 3.3 core context, vsync on."""
+    glfw.window_hint(glfw.CONTEXT_VERSION_MAJOR, 3)
+    glfw.window_hint(glfw.CONTEXT_VERSION_MINOR, 3)
+    glfw.window_hint(glfw.OPENGL_PROFILE, glfw.OPENGL_CORE_PROFILE)
+    glfw.window_hint(glfw.OPENGL_FORWARD_COMPAT, True)
+    W, H = size
+    window = glfw.create_window(W, H, title, None, None)
+    if not window:
+        raise ImavatarError("could not create an OpenGL 3.3 window; use --headless to render to files")
+    glfw.make_context_current(window)
+    glfw.swap_interval(1)
+    return window
+
+
+def _start_imgui(imgui, window) -> None:
+    import ctypes
+
+    imgui.create_context()
+    imgui.get_io().set_ini_filename("")
+    imgui.style_colors_dark()
+    imgui.backends.glfw_init_for_opengl(ctypes.cast(window, ctypes.c_void_p).value, True)
+    imgui.backends.opengl3_init("#version 330")
+
+
+def _stop_imgui(imgui) -> None:
+    imgui.backends.opengl3_shutdown()
+    imgui.backends.glfw_shutdown()
+    imgui.destroy_context()
+
+
+def _update(app, glfw, window, imgui, ui, dt: float) -> tuple[tuple[int, int], int, bool]:
+    """Timings, sizes and the app's clock, then the panel's widgets
+    -> framebuffer size, panel width (framebuffer pixels), whether anything is moving."""
+    app.fps = 0.9 * app.fps + 0.1 / max(dt, 1e-6) if app.fps else 1 / max(dt, 1e-6)
+    app.window_size = glfw.get_window_size(window)
+    fb = glfw.get_framebuffer_size(window)
+    panel = round(ui.PANEL_WIDTH * fb[0] / max(app.window_size[0], 1))  # HiDPI: framebuffer pixels
+    app.view_size = (fb[0] - panel, fb[1])
+    app.tick(time.monotonic())
+    imgui.backends.opengl3_new_frame()
+    imgui.backends.glfw_new_frame()
+    imgui.new_frame()
+    ui.draw_panel(app)
+    moving = imgui.is_any_item_active() or _camera_input(app, imgui) or imgui.is_mouse_down(0)
+    return fb, panel, moving or bool(app.player and app.player.playing)
+
+
+def _draw(app, renderer, ctx, imgui, fb: tuple[int, int], panel: int, moving: bool) -> None:
+    """The view right of the panel (recorded when recording), then the panel on top."""
+    ctx.screen.use()
+    ctx.viewport = (0, 0, *fb)
+    ctx.clear(0.0, 0.0, 0.0, 1.0)
+    if app.view_size[0] > 0 and app.view_size[1] > 0:
+        picture = app.implicit_picture(app.view_size, moving)
+        renderer.render(app.view, app.state, app.camera, app.view_size, picture)
+        renderer.present(ctx.screen, (panel, 0, *app.view_size))
+        if app.recorder is not None:
+            app.recorder.add(renderer.read_pixels())
+    imgui.render()
+    ctx.screen.use()
+    imgui.backends.opengl3_render_draw_data(imgui.get_draw_data())

@@ -21,27 +21,22 @@ def add_arguments(parser) -> None:
 
 
 def run(args) -> int:
-    import os
-    import subprocess
-    import sys
     from pathlib import Path
 
-    from imavatar.data.synth import SynthConfig, generate
-    from imavatar.eval.evaluate import evaluate
-    from imavatar.eval.report import format_value, write_markdown, write_metrics_json
-    from imavatar.eval.template import evaluate_template
-    from imavatar.extract.avatar_mesh import bake_mesh, canonical_mesh, posed_trimesh
-    from imavatar.morphable.params import parse_expression, parse_pose
-    from imavatar.morphable.subject import resolve_subject
-    from imavatar.train.config import TrainConfig
-    from imavatar.train.model_io import load_trained_avatar, resolve_device
-    from imavatar.train.trainer import Trainer
-
-    from .eval import metrics_markdown
+    from imavatar.train.model_io import resolve_device
 
     out = Path(args.out)
-    data, run_dir = out / "data", out / "run"
     device = resolve_device(args.device)
+    data = _synthesise(args, out / "data")
+    ckpt = _train(args, data, out / "run", device)
+    trained = _evaluate(args, ckpt, data, out, device)
+    _meshes(trained.avatar, device, out)
+    return _viewer(args, ckpt, out)
+
+
+def _synthesise(args, data):
+    from imavatar.data.synth import SynthConfig, generate
+    from imavatar.morphable.subject import resolve_subject
 
     print(f"[1/5] synthetic subject {args.subject} -> {data}")
     if (data / "test" / "flame_params.json").is_file():
@@ -52,12 +47,27 @@ def run(args) -> int:
         summary = generate(data, resolve_subject(args.subject), cfg, overwrite=True)
         print(f"      {summary['splits']['train']['frames']} train + {summary['splits']['test']['frames']} test frames "
               f"in {summary['seconds']:.1f} s")
+    return data
+
+
+def _train(args, data, run_dir, device):
+    from imavatar.train.config import TrainConfig
+    from imavatar.train.trainer import Trainer
 
     print(f"[2/5] training ({args.iters} steps)" if args.iters else f"[2/5] training ({args.minutes:g} min)")
     resume = (run_dir / "ckpt.pt").is_file()
     trainer = Trainer(data, run_dir, TrainConfig(resolution=args.res), device=device, resume=resume)
     trainer.run(iters=args.iters, minutes=None if args.iters else args.minutes)
-    ckpt = run_dir / "ckpt.pt"
+    return run_dir / "ckpt.pt"
+
+
+def _evaluate(args, ckpt, data, out, device):
+    from imavatar.eval.evaluate import evaluate
+    from imavatar.eval.report import format_value, write_markdown, write_metrics_json
+    from imavatar.eval.template import evaluate_template
+    from imavatar.train.model_io import load_trained_avatar
+
+    from .eval import metrics_markdown
 
     print("[3/5] evaluation on the extrapolation test split")
     trained = load_trained_avatar(ckpt, device)
@@ -71,15 +81,26 @@ def run(args) -> int:
         print(f"      {name:>13}: face PSNR {format_value(m['face']['psnr'])} dB, SSIM {format_value(m['face']['ssim'])}, "
               f"normal error {format_value(m['normal_error_deg'])} deg, keypoints {format_value(m['keypoint_error_px'])} px")
     print(f"      -> {out / 'metrics.json'} ({out / 'metrics_template.json'}: the morphable head alone, the floor)")
+    return trained
+
+
+def _meshes(avatar, device, out) -> None:
+    from imavatar.extract.avatar_mesh import bake_mesh, canonical_mesh, posed_trimesh
+    from imavatar.morphable.params import parse_expression, parse_pose
 
     print("[4/5] meshes")
-    avatar = trained.avatar
     baked = bake_mesh(avatar, canonical_mesh(avatar, 128))
     smile = avatar.condition(parse_expression(["0=2.0", "1=1.5"])[None].to(device),
                              parse_pose(["jaw=0.3,0,0"])[None].to(device))
     posed_trimesh(avatar, baked, avatar.canonical_condition()).export(out / "mesh_canonical.ply")
     posed_trimesh(avatar, baked, smile).export(out / "mesh_expression.ply")
     print(f"      {out / 'mesh_canonical.ply'}, {out / 'mesh_expression.ply'} ({len(baked.faces)} faces)")
+
+
+def _viewer(args, ckpt, out) -> int:
+    import os
+    import subprocess
+    import sys
 
     print("[5/5] viewer screenshot")
     view = [sys.executable, "-m", "viewer"]

@@ -17,6 +17,8 @@ only the building blocks of render/march.py.
 """
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 import torch
 from scipy.ndimage import distance_transform_edt
@@ -157,16 +159,50 @@ def trace_fast(avatar, cond, rays: Rays, mesh: CoarseMesh, rasterizer, cfg: Trac
     out = TraceResult.empty(M, o.dtype, o.device)
     tracker = MinTracker(M, o.dtype, o.device)
     t_near, t_far, _ = sphere_intersection(o, d, cfg.bounding_radius, cfg.bounding_center)
+    job = _Job(avatar, cond, o, d, frame, t_near, t_far, cfg, out, tracker)
     if mesh.empty:
         if need_misses:
             finish_misses(Marcher(avatar, cond, o, d, frame, cfg.chunk), out, tracker, o, d, cfg)
         return out
     seeds = mesh_seeds(avatar, cond, rays, mesh, rasterizer)
-    x_c0, t0, x_d0 = seeds["x_c0"], seeds["t0"], seeds["x_d0"]
     J_inv0, info = torch.linalg.inv_ex(seeds["J_w0"])
     J_inv0 = torch.where((info == 0)[:, None, None], J_inv0, torch.eye(3, dtype=o.dtype, device=o.device))
 
-    # mesh hits: solve F(x_c) = 0 from the mesh point
+    failed = _refine_mesh_hits(job, seeds, J_inv0)
+    march, band = _march_band(job, seeds, J_inv0, failed)
+    if not need_misses:
+        finish_misses(march, out, tracker, o, d, cfg, search_unseen=False)
+        return out
+    _seed_other_misses(job, seeds, march, band)
+    finish_misses(Marcher(avatar, cond, o, d, frame, cfg.chunk), out, tracker, o, d, cfg)
+    return out
+
+
+@dataclass
+class _Job:
+    """One fast trace: flattened rays [M], their frames and bounding-sphere interval, the result being filled."""
+
+    avatar: object
+    cond: object
+    o: Tensor
+    d: Tensor
+    frame: Tensor
+    t_near: Tensor
+    t_far: Tensor
+    cfg: TracerConfig
+    out: TraceResult
+    tracker: MinTracker
+
+    def unpack(self) -> tuple:
+        return (self.avatar, self.cond, self.o, self.d, self.frame, self.t_near, self.t_far, self.cfg, self.out,
+                self.tracker)
+
+
+def _refine_mesh_hits(job: _Job, seeds: dict, J_inv0: Tensor) -> Tensor:
+    """Rays that hit the mesh: Broyden on F(x_c) = 0 from the mesh point -> [M] bool: the refinement failed."""
+    avatar, cond, o, d, frame, t_near, t_far, cfg, out, tracker = job.unpack()
+    x_c0 = seeds["x_c0"]
+    M = o.shape[0]
     rows = seeds["own"].nonzero()[:, 0]
     x_c, conv = refine_surface(avatar, x_c0[rows], frame[rows], cond, o[rows], d[rows], cfg,
                                seeds["J_w0"][rows], seeds["n_c0"][rows])
@@ -184,8 +220,15 @@ def trace_fast(avatar, cond, rays: Rays, mesh: CoarseMesh, rasterizer, cfg: Trac
     failed = torch.zeros(M, dtype=torch.bool, device=o.device)
     failed[rows[~conv]] = True
     out.stats.update(mesh_hits=int(rows.numel()), refine_failed=int((~conv).sum()))
+    return failed
 
-    # silhouette band and refinement failures: local march around the mesh depth, with
+
+def _march_band(job: _Job, seeds: dict, J_inv0: Tensor, failed: Tensor) -> tuple[Marcher, Tensor]:
+    """Silhouette band and refinement failures: a local march around the mesh depth
+    -> the seeded marcher, [M] bool: the rays it covered."""
+    avatar, cond, o, d, frame, t_near, t_far, cfg, out, tracker = job.unpack()
+    x_c0, t0, x_d0 = seeds["x_c0"], seeds["t0"], seeds["x_d0"]
+
     # correspondences seeded at the mesh point moved by the inverse triangle deformation gradient
     def seed_fn(x_d: Tensor, r: Tensor) -> Tensor:
         return (x_c0[r] + (J_inv0[r] @ (x_d - x_d0[r])[..., None])[..., 0])[:, None]
@@ -213,16 +256,15 @@ def trace_fast(avatar, cond, rays: Rays, mesh: CoarseMesh, rasterizer, cfg: Trac
             out.put(rows[entry], True, b.t[entry], b.x_d[entry], b.x_c[entry], b.sdf[entry], b.valid[entry])
             s = secant_refine(whole, rows[~entry], a.take(~entry), b.take(~entry), cfg.secant_steps)
             out.put(rows[~entry], True, s.t, s.x_d, s.x_c, s.sdf, s.valid)
+    return march, band
 
-    if not need_misses:
-        finish_misses(march, out, tracker, o, d, cfg, search_unseen=False)
-        return out
-    # other misses: x_d* at the depth of the nearest mesh point
+
+def _seed_other_misses(job: _Job, seeds: dict, march: Marcher, band: Tensor) -> None:
+    """Other misses: x_d* at the depth of the nearest mesh point."""
+    avatar, cond, o, d, frame, t_near, t_far, cfg, out, tracker = job.unpack()
+    t0 = seeds["t0"]
     rest = ~out.hit & ~band & seeds["has_seed"]
     rows = rest.nonzero()[:, 0]
     if rows.numel():
         tt = torch.minimum(torch.maximum(t0[rows], t_near[rows]), t_far[rows])
         tracker.update(rows, march.eval(tt, rows))
-    finish_misses(Marcher(avatar, cond, o, d, frame, cfg.chunk), out, tracker, o, d, cfg)
-    return out
-
