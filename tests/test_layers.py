@@ -122,3 +122,14 @@ def test_the_graph_sees_known_imports():
     assert "imavatar.morphable.lbs" in graph["imavatar.morphable.head"]  # from . import lbs as L
     assert "imavatar.methods" in graph["imavatar.train.trainer"]
     assert "imavatar.train.model_io" in graph["viewer.checkpoint"]  # a deferred import counts
+
+
+# reference (test oracle) -> its fast twin (docs/conventions.md): neither imports the other
+REFERENCE_PAIRS = [("imavatar.render.dense", "imavatar.render.fast"),
+                   ("viewer.reference_raster", "viewer.gpu_renderer")]
+
+
+def test_references_and_their_fast_twins_do_not_import_each_other():
+    graph = _imports(_modules())
+    for ref, fast in REFERENCE_PAIRS:
+        assert fast not in graph[ref] and ref not in graph[fast], (ref, fast)
