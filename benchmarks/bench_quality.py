@@ -8,7 +8,8 @@ minutes of training (evaluation time excluded), evaluates --eval-frames evenly s
 extrapolation test split and --train-eval-frames training frames. The template-only floor (the
 morphable head itself posed with each frame's parameters, `imavatar eval builtin:0`) is printed
 beside, and drawn as a line: an avatar that does not beat it has learned nothing the template did
-not already know. Recipes: `default` (TrainConfig as shipped), `sphere` (the paper's start:
+not already know. Recipes: `default` (TrainConfig as shipped), `distill` (the deformation field
+distilled from the template instead of carrying the template prior), `sphere` (the paper's start:
 sphere init, no FLAME distance term), `hash` (default with the cpu-hash preset), `sphere-hash`.
 Targets within 20 minutes: test face PSNR >= 26 dB, face normal error <= 10 deg and <= 0.7x the
 template's, keypoint error <= 0.3 px, training-frame PSNR >= 30 dB.
@@ -24,6 +25,7 @@ from pathlib import Path
 
 RECIPES = {
     "default": {},
+    "distill": {"deformation_init": "distill"},
     "sphere": {"init": "sphere", "flame_distance_weight": 0.0},
     "hash": {"preset": "cpu-hash"},
     "sphere-hash": {"preset": "cpu-hash", "init": "sphere", "flame_distance_weight": 0.0},

@@ -57,6 +57,9 @@ class DeformationConfig:
     """width of each hidden layer"""
     temperature: float = 20.0
     """skinning weights are softmax(temperature * logits)"""
+    template_prior: int = 0
+    """grid resolution of the template's E, P, W added to the learned ones (0 = none: the
+    network alone, as in the paper)"""
 
 
 @dataclass

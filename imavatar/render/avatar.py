@@ -13,8 +13,10 @@ from ..deform.base import Deformer
 from ..deform.condition import Condition
 from ..deform.morphing import MorphingDeformer
 from ..deform.search import SearchConfig
+from ..fields.deformation import DeformationField
 from ..fields.geometry import GeometryField
 from ..fields.presets import FieldsConfig, preset
+from ..fields.template_prior import TemplatePrior
 from ..fields.texture import TextureField
 from ..morphable.head import MorphableHead
 from ..morphable.spec import JOINT_NAMES
@@ -57,6 +59,9 @@ class ImplicitAvatar(HeadDriven):
             search=search, cfg=self.config.deformation)
         self.texture = texture if texture is not None else TextureField(
             self.config.texture, feature_dim=self.geometry.feature_dim)
+        field = getattr(self.deformer, "field", None)
+        if self.config.deformation.template_prior > 0 and isinstance(field, DeformationField):
+            field.attach_prior(TemplatePrior.from_head(head, self.config.deformation.template_prior))
 
     @classmethod
     def from_preset(cls, head: MorphableHead, name: str = "cpu", latent_dim: int = 0,

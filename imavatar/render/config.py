@@ -32,8 +32,11 @@ class TracerConfig:
     """training calls between coarse-mesh refreshes"""
     mesh_stale_fraction: float = 0.05
     """refresh early when more than this fraction of mesh-hit rays fail to refine (the sdf moved)"""
-    newton_steps: int = 6
-    """quasi-Newton steps on F(x_c) = 0 from the mesh seed (exact Jacobian at the seed)"""
+    newton_steps: int = 12
+    """quasi-Newton steps on F(x_c) = 0 from the mesh seed (exact Jacobian at the seed); a ray stops
+    iterating once it converged, so the limit costs only the slow ones. The template prior's
+    trilinear E, P, W have kinks at grid faces that slow convergence: 7-10% of mesh hits failed
+    to refine within 6 steps (forcing a coarse-mesh refresh every step), 1% within 12"""
     newton_tol: float = 1e-5
     """a refined hit is accepted when |F| drops below this"""
     newton_max_residual: float = 0.1

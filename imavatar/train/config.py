@@ -9,7 +9,9 @@ from ..errors import ImavatarError, check_options
 INITS = ("template", "sphere")
 
 # options added after checkpoints were first written, with the values those runs had
-LEGACY = {"init": "sphere", "flame_distance_weight": 0.0, "lr_warmup": 0}
+LEGACY = {"init": "sphere", "flame_distance_weight": 0.0, "lr_warmup": 0, "deformation_init": "distill",
+          "grad_clip": 0.0}
+DEFORMATION_INITS = ("prior", "distill")
 
 
 @dataclass
@@ -31,6 +33,12 @@ class TrainConfig:
     """steps over which the learning rate ramps up linearly: Adam's first steps move every weight by
     the full rate and shift a fitted sdf by several mm at once, which the fast path's mesh seeds
     cannot follow (0 = none)"""
+    grad_clip: float = 1.0
+    """the gradient's total norm is clipped to this before each step (0 = off). Typical norms are 1-3,
+    so each step's gradient is nearly normalised, which Adam's scale invariance leaves harmless; a
+    spike (a geometry gradient of norm 38 from near-grazing rays, where the implicit gradient's
+    J^-1 is large) then moves the weights no further than any other step, instead of throwing the
+    surface off the template for a hundred steps"""
     lr_half_life: int = 3000
     """steps after which the learning rate has halved (exponential decay)"""
     mask_weight: float = 2.0
@@ -68,8 +76,14 @@ class TrainConfig:
     init_geometry_steps: int = 600
     """Adam steps of the template fit of the sdf (3-minute runs: 21.4 dB test face PSNR after 600
     steps against 19.8 after 200)"""
+    deformation_init: str = "prior"
+    """template start of the deformation field: 'prior' adds the template's E, P, W (a grid of nearest
+    template vertices, blended trilinearly) to the learned ones, so the field starts exactly as the
+    template deforms and learns the person's difference; 'distill' fits the network alone to them"""
+    template_prior_resolution: int = 64
+    """grid resolution of the 'prior' deformation start"""
     init_deformation_steps: int = 150
-    """Adam steps distilling the template's E, P, W into the deformation field"""
+    """Adam steps distilling the template's E, P, W into the deformation field ('distill' only)"""
     table_lr_factor: float = 10.0
     """hash-grid geometries: the feature tables learn at this multiple of --lr"""
     coarse_to_fine: int = 1000
@@ -118,6 +132,11 @@ class TrainConfig:
             raise ImavatarError(f"--preset must be one of {list(PRESETS)}, got '{self.preset}'")
         if self.init not in INITS:
             raise ImavatarError(f"--init must be one of {list(INITS)}, got '{self.init}'")
+        if self.deformation_init not in DEFORMATION_INITS:
+            raise ImavatarError(f"--deformation-init must be one of {list(DEFORMATION_INITS)}, got "
+                                f"'{self.deformation_init}'")
+        if self.template_prior_resolution < 2:
+            raise ImavatarError(f"--template-prior-resolution must be >= 2, got {self.template_prior_resolution}")
         if self.resolution < 0:
             raise ImavatarError(f"--resolution must be >= 1 (or 0 for the dataset's), got {self.resolution}")
         for name in ("init_geometry_steps", "init_deformation_steps", "lr_warmup"):
@@ -130,6 +149,8 @@ class TrainConfig:
                      "flame_distance_every"):
             if getattr(self, name) < 1:
                 raise ImavatarError(f"--{name.replace('_', '-')} must be >= 1, got {getattr(self, name)}")
+        if self.grad_clip < 0:
+            raise ImavatarError(f"--grad-clip must be >= 0 (0 = off), got {self.grad_clip}")
         if not self.table_lr_factor > 0:
             raise ImavatarError(f"--table-lr-factor must be positive, got {self.table_lr_factor}")
         if not self.lr > 0:

@@ -143,6 +143,7 @@ def initialise_from_template(avatar, geometry_steps: int, deformation_steps: int
     with cpu_threads(1 if avatar.device.type == "cpu" else torch.get_num_threads()):
         report = {"geometry": fit_geometry(avatar, surface, geometry_steps, generator, radius=radius),
                   "deformation": None}
-        if isinstance(field, DeformationField) and deformation_steps > 0:
+        # a field carrying the template prior already deforms as the template does: nothing to distill
+        if isinstance(field, DeformationField) and field.prior is None and deformation_steps > 0:
             report["deformation"] = distill_deformation(field, avatar.head, surface, deformation_steps, generator)
     return report

@@ -22,6 +22,7 @@ from ..data.dataset import FrameDataset
 from ..data.locate import open_split, subject_of
 from ..data.rays import RayBatch, sample_rays
 from ..errors import ImavatarError
+from ..fields.presets import FieldsConfig, preset
 from ..morphable.flame import load_flame
 from ..morphable.spec import HeadSpec
 from ..morphable.subject import DEFAULT_SUBJECT, resolve_subject
@@ -91,7 +92,14 @@ class Trainer:
             self.spec, self.subject = HeadSpec.from_arrays(state["head"], str(self.ckpt_path)), subject
         else:
             self.spec, self.subject = training_subject(split, subject, flame)
-        self.avatar = build_avatar(self.spec, cfg.preset, cfg.latent_dim, self.device, method=cfg.method)
+        fields = None
+        if state is not None and "fields" in state:  # the architecture the run was trained with
+            fields = FieldsConfig.from_dict(state["fields"], str(self.ckpt_path))
+        elif cfg.init == "template" and cfg.deformation_init == "prior":
+            fields = preset(cfg.preset, cfg.latent_dim)
+            fields.deformation.template_prior = cfg.template_prior_resolution
+        self.avatar = build_avatar(self.spec, cfg.preset, cfg.latent_dim, self.device, method=cfg.method,
+                                   fields=fields)
         # methods that always carry a per-frame code (NerFACE) say how long it is
         latent_dim = getattr(self.avatar, "frame_latent_dim", cfg.latent_dim)
         self.codes = FrameCodes(len(self.dataset), latent_dim, cfg.refine_pose).to(self.device)
@@ -289,6 +297,9 @@ class Trainer:
         params = self.trainable_parameters()
         self.dist.all_reduce_grads(params)
         if self.guard.check(terms["total"], params, agree=self.dist.all_true):
+            # the norm before clipping is logged either way: spikes are how divergence announces itself
+            terms["grad_norm"] = torch.nn.utils.clip_grad_norm_(
+                [p for p in params if p.grad is not None], self.cfg.grad_clip or float("inf"))
             self.optimizer.step()
             terms["skipped"] = 0
         else:

@@ -146,3 +146,12 @@ def test_trained_checkpoints_open_weights_only_and_old_ones_when_trusted(tiny_da
     resumed = Trainer(tiny_dataset, old.parent, resume=True, progress=False, trust_checkpoint=True)
     resumed.run(iters=3)  # and its next save is a safe one
     torch.load(old, weights_only=True)
+
+
+def test_gradient_clipping_bounds_the_step_and_logs_the_norm_before_it(tiny_dataset, tmp_path):
+    trainer = Trainer(tiny_dataset, tmp_path / "run", tiny_config(grad_clip=1e-3), progress=False)
+    scalars = trainer.train_step()
+    grads = [p.grad for p in trainer.trainable_parameters() if p.grad is not None]
+    clipped = float(torch.sqrt(sum((g.double() ** 2).sum() for g in grads)))
+    assert scalars["grad_norm"] > 1e-3  # what the loss asked for, logged to spot spikes
+    assert clipped == pytest.approx(1e-3, rel=1e-3)  # what the optimiser was given
