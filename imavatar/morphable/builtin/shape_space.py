@@ -99,7 +99,11 @@ def build_shape_space(subjects=None, n_components: int | None = None) -> ShapeSp
     subjects = BUILD_SUBJECTS if subjects is None else subjects
     n_components = N_COMPONENTS if n_components is None else n_components
     base = build_builtin_head(0)
-    X = np.stack([registered_surface(int(k)).verts.reshape(-1) for k in subjects])  # [N, V*3]
+    from tqdm import tqdm  # a cold build takes minutes; later processes read the disk cache
+
+    X = np.stack([registered_surface(int(k)).verts.reshape(-1)  # [N, V*3]
+                  for k in tqdm(subjects, desc="identity space (built once, then cached)", unit="head",
+                                leave=False, disable=len(subjects) < 20)])
     mean, comps, explained = pca(X, n_components)
     V = base.num_vertices
     head = replace(base, v_template=mean.reshape(V, 3).astype(np.float32), name=SPACE_SUBJECT)
