@@ -23,7 +23,7 @@ def grid_nearest_vertex(verts: np.ndarray, lo: np.ndarray, hi: np.ndarray, resol
 
     axes = [np.linspace(lo[d], hi[d], resolution) for d in range(3)]
     nodes = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
-    _, idx = cKDTree(verts).query(nodes)
+    _, idx = cKDTree(verts).query(nodes, workers=-1)  # every avatar built or loaded pays this
     return idx.reshape(resolution, resolution, resolution)
 
 

@@ -298,8 +298,7 @@ class Trainer:
         self.dist.all_reduce_grads(params)
         if self.guard.check(terms["total"], params, agree=self.dist.all_true):
             # the norm before clipping is logged either way: spikes are how divergence announces itself
-            terms["grad_norm"] = torch.nn.utils.clip_grad_norm_(
-                [p for p in params if p.grad is not None], self.cfg.grad_clip or float("inf"))
+            terms["grad_norm"] = torch.nn.utils.clip_grad_norm_(params, self.cfg.grad_clip or float("inf"))
             self.optimizer.step()
             terms["skipped"] = 0
         else:
