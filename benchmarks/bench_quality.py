@@ -8,8 +8,10 @@ minutes of training (evaluation time excluded), evaluates --eval-frames evenly s
 extrapolation test split and --train-eval-frames training frames. The template-only floor (the
 morphable head itself posed with each frame's parameters, `imavatar eval builtin:0`) is printed
 beside, and drawn as a line: an avatar that does not beat it has learned nothing the template did
-not already know. Recipes: `default` (TrainConfig as shipped), `distill` (the deformation field
-distilled from the template instead of carrying the template prior), `sphere` (the paper's start:
+not already know. Recipes: `default` (TrainConfig as shipped: the template's sdf grid and E, P, W
+under learned residuals), `fit` (the sdf network fitted to the template instead of the grid),
+`distill` (`fit`, and the deformation field distilled from the template instead of carrying the
+template prior: the recipe before either prior), `sphere` (the paper's start:
 sphere init, no FLAME distance term), `hash` (default with the cpu-hash preset), `sphere-hash`.
 Targets within 20 minutes: test face PSNR >= 26 dB, face normal error <= 10 deg and <= 0.7x the
 template's, keypoint error <= 0.3 px, training-frame PSNR >= 30 dB.
@@ -25,7 +27,8 @@ from pathlib import Path
 
 RECIPES = {
     "default": {},
-    "distill": {"deformation_init": "distill"},
+    "fit": {"geometry_init": "fit"},
+    "distill": {"deformation_init": "distill", "geometry_init": "fit"},
     "sphere": {"init": "sphere", "flame_distance_weight": 0.0},
     "hash": {"preset": "cpu-hash"},
     "sphere-hash": {"preset": "cpu-hash", "init": "sphere", "flame_distance_weight": 0.0},
@@ -37,6 +40,21 @@ def _row(m: dict, train: dict | None) -> dict:
     return {"face_psnr": m["face"]["psnr"], "face_ssim": m["face"]["ssim"], "normal_error_deg": m["normal_error_deg"],
             "keypoint_error_px": m["keypoint_error_px"], "chamfer": m["chamfer"],
             "train_face_psnr": train["face"]["psnr"] if train else None}
+
+
+def _targets(rows: list[dict], floor: dict) -> list[str]:
+    """The issue's targets, each 'met' or 'NOT met' with the best value any evaluation reached."""
+    def best(key, low):
+        vals = [r[key] for r in rows if r[key] is not None]
+        return (min(vals) if low else max(vals)) if vals else float("nan")
+
+    normal_limit = min(10.0, 0.7 * floor["normal_error_deg"])
+    checks = [("test face PSNR >= 26 dB", best("face_psnr", False), lambda v: v >= 26),
+              (f"normal error <= {normal_limit:.2f} deg (10 and 0.7x template)", best("normal_error_deg", True),
+               lambda v: v <= normal_limit),
+              ("keypoint error <= 0.3 px", best("keypoint_error_px", True), lambda v: v <= 0.3),
+              ("train-frame PSNR >= 30 dB", best("train_face_psnr", False), lambda v: v >= 30)]
+    return [f"{what}: {'met' if ok(v) else 'NOT met'} ({v:.2f})" for what, v, ok in checks]
 
 
 def _fmt(v, spec: str) -> str:
@@ -111,6 +129,8 @@ def main() -> int:
                   f"{_fmt(r['face_ssim'], '6.3f')} {_fmt(r['normal_error_deg'], '10.2f')} "
                   f"{_fmt(r['keypoint_error_px'], '6.2f')} {_fmt(r['chamfer'], '8.4f')} "
                   f"{_fmt(r['train_face_psnr'], '10.2f')}")
+    for name, c in curves.items():
+        print(f"{name}: " + "; ".join(_targets(c["rows"], floor)))
     _plot(curves, floor, args.plot)
     if args.json:
         Path(args.json).write_text(json.dumps({"template": floor, "recipes": curves, "subject": args.subject},

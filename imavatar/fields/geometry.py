@@ -16,6 +16,7 @@ from torch import Tensor, nn
 
 from .encoding import PositionalEncoding
 from .hashgrid import HashGridEncoding
+from .template_sdf import TemplateSDF
 from .mlp import Softplus, apply_weight_norm, check_features, check_points
 from .presets import GeometryConfig
 
@@ -43,7 +44,20 @@ class GeometryField(nn.Module):
             layers.append(apply_weight_norm(layer, cfg.weight_norm))
         self.layers = nn.ModuleList(layers)
         self.activation = Softplus(beta=100)
+        self.prior: TemplateSDF | None = None
         self._calibrate_sphere(cfg.sphere_radius)
+
+    @torch.no_grad()
+    def attach_prior(self, prior: TemplateSDF) -> None:
+        """The field becomes prior(x) + the network's sdf, whose output starts at zero: the
+        untrained field is the template, the network learns the difference."""
+        self.prior = prior
+        last = self.layers[-1]
+        if hasattr(last, "parametrizations"):
+            last.parametrizations.weight.original0[0] = 0.0  # weight norm's g of the sdf row
+        else:
+            last.weight[0] = 0.0
+        last.bias[0] = 0.0
 
     @torch.no_grad()
     def _calibrate_sphere(self, radius: float) -> None:
@@ -92,7 +106,8 @@ class GeometryField(nn.Module):
             h = layer(h)
             if i < len(self.layers) - 1:
                 h = self.activation(h)
-        return h[:, 0], h[:, 1:]
+        sdf = h[:, 0] if self.prior is None else h[:, 0] + self.prior(x)
+        return sdf, h[:, 1:]
 
     def sdf(self, x: Tensor, latent: Tensor | None = None) -> Tensor:
         """x: [N, 3] -> [N]"""

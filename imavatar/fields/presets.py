@@ -43,6 +43,9 @@ class GeometryConfig:
     """hashgrid: the grids cover the cube [-bound, bound]^3 (scaled units; the tracer's bounding sphere)"""
     hash_coarse_levels: int = 4
     """hashgrid: levels open at training progress 0 (coarse-to-fine; the trainer calls set_progress)"""
+    template_sdf: int = 0
+    """grid resolution of the template's signed distance added to the learned sdf (0 = none: the
+    network alone, as in the paper)"""
 
     def __post_init__(self):
         if self.encoding not in ENCODINGS:

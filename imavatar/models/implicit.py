@@ -17,6 +17,7 @@ from ..fields.deformation import DeformationField
 from ..fields.geometry import GeometryField
 from ..fields.presets import FieldsConfig, preset
 from ..fields.template_prior import TemplatePrior
+from ..fields.template_sdf import TemplateSDF
 from ..fields.texture import TextureField
 from ..morphable.head import MorphableHead
 from ..morphable.spec import JOINT_NAMES
@@ -62,6 +63,8 @@ class ImplicitAvatar(HeadDriven):
         field = getattr(self.deformer, "field", None)
         if self.config.deformation.template_prior > 0 and isinstance(field, DeformationField):
             field.attach_prior(TemplatePrior.from_head(head, self.config.deformation.template_prior))
+        if self.config.geometry.template_sdf > 0 and isinstance(self.geometry, GeometryField):
+            self.geometry.attach_prior(TemplateSDF.from_head(head, self.config.geometry.template_sdf))
 
     @classmethod
     def from_preset(cls, head: MorphableHead, name: str = "cpu", latent_dim: int = 0,

@@ -10,8 +10,9 @@ INITS = ("template", "sphere")
 
 # options added after checkpoints were first written, with the values those runs had
 LEGACY = {"init": "sphere", "flame_distance_weight": 0.0, "lr_warmup": 0, "deformation_init": "distill",
-          "grad_clip": 0.0}
+          "grad_clip": 0.0, "geometry_init": "fit"}
 DEFORMATION_INITS = ("prior", "distill")
+GEOMETRY_INITS = ("prior", "fit")
 
 
 @dataclass
@@ -71,11 +72,17 @@ class TrainConfig:
     the template faster than photometric detail grew: 30 deg test normal error after a 10-minute
     demo against 21 deg after 3 minutes)"""
     init: str = "template"
-    """'template': fit the canonical sdf to the morphable head's canonical surface and distill its E, P, W
-    into the deformation field before training (seconds); 'sphere': the paper's sphere start"""
+    """'template': start the canonical sdf and the deformation field from the morphable head
+    (--geometry-init and --deformation-init say how); 'sphere': the paper's sphere start"""
+    geometry_init: str = "prior"
+    """template start of the sdf: 'prior' adds the template's signed distance (a grid, blended
+    trilinearly) to the learned sdf, whose output starts at zero; 'fit' fits the network alone to
+    the template (--init-geometry-steps)"""
+    template_sdf_resolution: int = 128
+    """grid resolution of the 'prior' sdf start"""
     init_geometry_steps: int = 600
-    """Adam steps of the template fit of the sdf (3-minute runs: 21.4 dB test face PSNR after 600
-    steps against 19.8 after 200)"""
+    """Adam steps of the template fit of the sdf ('fit' only; 3-minute runs: 21.4 dB test face PSNR
+    after 600 steps against 19.8 after 200)"""
     deformation_init: str = "prior"
     """template start of the deformation field: 'prior' adds the template's E, P, W (a grid of nearest
     template vertices, blended trilinearly) to the learned ones, so the field starts exactly as the
@@ -136,6 +143,10 @@ class TrainConfig:
         if self.deformation_init not in DEFORMATION_INITS:
             raise ImavatarError(f"--deformation-init must be one of {list(DEFORMATION_INITS)}, got "
                                 f"'{self.deformation_init}'")
+        if self.geometry_init not in GEOMETRY_INITS:
+            raise ImavatarError(f"--geometry-init must be one of {list(GEOMETRY_INITS)}, got '{self.geometry_init}'")
+        if self.template_sdf_resolution < 2:
+            raise ImavatarError(f"--template-sdf-resolution must be >= 2, got {self.template_sdf_resolution}")
         if self.template_prior_resolution < 2:
             raise ImavatarError(f"--template-prior-resolution must be >= 2, got {self.template_prior_resolution}")
         if self.resolution < 0:

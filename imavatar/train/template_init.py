@@ -18,7 +18,7 @@ import torch
 from torch import Tensor
 
 from ..fields.deformation import DeformationField
-from .template_surface import TemplateSurface
+from ..morphable.template_surface import TemplateSurface
 
 
 @torch.no_grad()
@@ -141,7 +141,10 @@ def initialise_from_template(avatar, geometry_steps: int, deformation_steps: int
     generator = torch.Generator().manual_seed(seed)
     field = getattr(avatar.deformer, "field", None)
     with cpu_threads(1 if avatar.device.type == "cpu" else torch.get_num_threads()):
-        report = {"geometry": fit_geometry(avatar, surface, geometry_steps, generator, radius=radius),
+        # a geometry carrying the template's sdf grid is the template already: nothing to fit
+        fitted = getattr(avatar.geometry, "prior", None) is None and geometry_steps > 0
+        report = {"geometry": fit_geometry(avatar, surface, geometry_steps, generator, radius=radius) if fitted
+                  else {"seconds": 0.0, "normal_error_deg": normal_error_deg(avatar, surface), "loss": None},
                   "deformation": None}
         # a field carrying the template prior already deforms as the template does: nothing to distill
         if isinstance(field, DeformationField) and field.prior is None and deformation_steps > 0:

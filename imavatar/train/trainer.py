@@ -38,7 +38,7 @@ from .logger import ScalarLogger
 from ..methods import METHODS, build_avatar, make_renderer
 from .pseudo_gt import NearestVertexLookup
 from .template_init import initialise_from_template, parameter_groups
-from .template_surface import TemplateSurface
+from ..morphable.template_surface import TemplateSurface
 from .validation import save_validation_image
 
 CKPT_NAME = "ckpt.pt"
@@ -95,9 +95,12 @@ class Trainer:
         fields = None
         if state is not None and "fields" in state:  # the architecture the run was trained with
             fields = FieldsConfig.from_dict(state["fields"], str(self.ckpt_path))
-        elif cfg.init == "template" and cfg.deformation_init == "prior":
+        elif cfg.init == "template" and "prior" in (cfg.deformation_init, cfg.geometry_init):
             fields = preset(cfg.preset, cfg.latent_dim)
-            fields.deformation.template_prior = cfg.template_prior_resolution
+            if cfg.deformation_init == "prior":
+                fields.deformation.template_prior = cfg.template_prior_resolution
+            if cfg.geometry_init == "prior":
+                fields.geometry.template_sdf = cfg.template_sdf_resolution
         self.avatar = build_avatar(self.spec, cfg.preset, cfg.latent_dim, self.device, method=cfg.method,
                                    fields=fields)
         # methods that always carry a per-frame code (NerFACE) say how long it is
@@ -148,7 +151,8 @@ class Trainer:
         self.renderer.refresh_mesh()
         geo, deform = report["geometry"], report["deformation"]
         if self.progress:
-            tqdm.write(f"template init: sdf fitted in {geo['seconds']:.1f} s (normal error "
+            how = "fitted" if geo["loss"] is not None else "baked into a grid"
+            tqdm.write(f"template init: sdf {how} in {geo['seconds']:.1f} s (normal error "
                        f"{geo['normal_error_deg']:.1f} deg)" + (f", deformation field distilled in "
                                                                 f"{deform['seconds']:.1f} s" if deform else ""))
 

@@ -12,7 +12,7 @@ from imavatar.train.config import TrainConfig
 from imavatar.methods import build_avatar
 from imavatar.train.model_io import load_trained_avatar
 from imavatar.train.template_init import cpu_threads, fit_geometry, normal_error_deg
-from imavatar.train.template_surface import TemplateSurface
+from imavatar.morphable.template_surface import TemplateSurface
 from imavatar.train.trainer import Trainer
 
 from test_trainer import tiny_config
@@ -66,14 +66,16 @@ def test_flame_distance_is_zero_on_the_template_and_pulls_towards_it(surface):
 
 
 @pytest.mark.gl
-@pytest.mark.parametrize("init, distance, deformation", [("template", 10.0, "prior"), ("template", 10.0, "distill"),
-                                                       ("sphere", 0.0, "prior")])
+@pytest.mark.parametrize("init, distance, deformation, geometry", [
+    ("template", 10.0, "prior", "prior"), ("template", 10.0, "prior", "fit"), ("template", 10.0, "distill", "fit"),
+    ("sphere", 0.0, "prior", "prior")])
 def test_every_init_trains_saves_resumes_and_evaluates(tiny_dataset, tmp_path, init, distance, deformation,
-                                                       monkeypatch):
+                                                       geometry, monkeypatch):
     from imavatar.eval.evaluate import evaluate
 
     cfg = tiny_config(init=init, init_geometry_steps=20, init_deformation_steps=10, lr_warmup=3, resolution=0,
-                      flame_distance_weight=distance, deformation_init=deformation, grad_clip=5.0)
+                      flame_distance_weight=distance, deformation_init=deformation, grad_clip=5.0,
+                      geometry_init=geometry, template_sdf_resolution=48)
     trainer = Trainer(tiny_dataset, tmp_path / "run", cfg, progress=False)
     scalars = trainer.run(iters=3)
     assert ("flame_distance" in scalars) == (cfg.flame_distance_weight > 0)
@@ -87,11 +89,14 @@ def test_every_init_trains_saves_resumes_and_evaluates(tiny_dataset, tmp_path, i
     assert trained.config["init"] == init and trained.config["resolution"] == 32  # 0 became the data's size
     # the template prior is part of the architecture: the trainer, its resume and the saved avatar agree
     has_prior = init == "template" and deformation == "prior"
+    has_sdf = init == "template" and geometry == "prior"
     for avatar in (trainer.avatar, resumed.avatar, trained.avatar):
         assert (avatar.deformer.field.prior is not None) == has_prior
+        assert (avatar.geometry.prior is not None) == has_sdf
     x = torch.rand(64, 3) * 0.6 - 0.3
     with torch.no_grad():
         assert torch.allclose(resumed.avatar.deformer.field(x).bases, trained.avatar.deformer.field(x).bases)
+        assert torch.allclose(resumed.avatar.geometry.sdf(x), trained.avatar.geometry.sdf(x))
     assert "grad_norm" in resumed.run(iters=6)
     metrics = evaluate(trained, tiny_dataset, max_frames=1, mesh_resolution=32, progress=False)
     assert metrics["frames"] == 1
@@ -109,11 +114,11 @@ def test_sphere_init_keeps_the_papers_start(tiny_dataset, tmp_path):
 
 def test_checkpoints_without_the_new_options_keep_their_old_behaviour():
     old = TrainConfig().to_dict()
-    for key in ("init", "flame_distance_weight", "lr_warmup", "deformation_init", "grad_clip"):
+    for key in ("init", "flame_distance_weight", "lr_warmup", "deformation_init", "grad_clip", "geometry_init"):
         old.pop(key)
     cfg = TrainConfig.from_dict(old)
-    assert (cfg.init, cfg.flame_distance_weight, cfg.lr_warmup, cfg.deformation_init, cfg.grad_clip) == (
-        "sphere", 0.0, 0, "distill", 0.0)
+    assert (cfg.init, cfg.flame_distance_weight, cfg.lr_warmup, cfg.deformation_init, cfg.grad_clip,
+            cfg.geometry_init) == ("sphere", 0.0, 0, "distill", 0.0, "fit")
     assert TrainConfig.from_dict(TrainConfig().to_dict()) == TrainConfig()
 
 
@@ -126,7 +131,9 @@ def test_bad_init_is_one_clear_line():
 
 @pytest.mark.parametrize("kw, message", [(dict(deformation_init="grid"), "--deformation-init must be one of"),
                                          (dict(template_prior_resolution=1), "--template-prior-resolution"),
-                                         (dict(grad_clip=-1.0), "--grad-clip")])
+                                         (dict(grad_clip=-1.0), "--grad-clip"),
+                                         (dict(geometry_init="mesh"), "--geometry-init must be one of"),
+                                         (dict(template_sdf_resolution=1), "--template-sdf-resolution")])
 def test_bad_deformation_start_is_one_clear_line(kw, message):
     from imavatar.errors import ImavatarError
 

@@ -27,6 +27,12 @@ def outward_faces(vertices: Tensor, faces: Tensor) -> Tensor:
     return faces if volume >= 0 else faces[:, [0, 2, 1]]
 
 
+def _workers(points: Tensor) -> int:
+    """Threads for a tree query: all cores for a grid's millions of points, one for a training
+    batch (spawning threads costs more than a thousand queries)."""
+    return -1 if points.shape[0] > 65536 else 1
+
+
 class TemplateSurface:
     """The canonical template: vertices [V, 3], faces [F, 3] (outward), with a dense sample
     cloud (n_dense points) for nearest-surface queries."""
@@ -71,7 +77,7 @@ class TemplateSurface:
 
     def nearest(self, points: Tensor) -> tuple[Tensor, Tensor]:
         """points: [N, 3] -> nearest dense sample [N, 3] and its face normal [N, 3] (no gradient)."""
-        _, idx = self._tree.query(points.detach().cpu().double().numpy(), k=1)
+        _, idx = self._tree.query(points.detach().cpu().double().numpy(), k=1, workers=_workers(points))
         idx = torch.as_tensor(idx, dtype=torch.long, device=self.dense.device)
         return self.dense[idx].to(points), self.dense_normals[idx].to(points)
 
@@ -83,17 +89,28 @@ class TemplateSurface:
         part beyond the sample spacing (which only grows far from the surface, e.g. past
         the neck's end), so the value is ~0 on the template and its gradient points along
         the normal towards it."""
+        along, beyond = self._offset(points)
+        return along ** 2 + beyond ** 2
+
+    def tangent_signed_distance(self, points: Tensor) -> Tensor:
+        """The same distance, signed by the nearest sample's normal: points [N, 3] -> [N]"""
+        along, beyond = self._offset(points)
+        return torch.where(along < 0, -1.0, 1.0).to(points) * (along ** 2 + beyond ** 2).sqrt()
+
+    def _offset(self, points: Tensor) -> tuple[Tensor, Tensor]:
+        """points [N, 3] -> distance along the nearest sample's normal [N] and tangential distance
+        beyond the sample spacing [N] (>= 0)"""
         p, n = self.nearest(points)
         r = points - p
         along = (r * n).sum(-1)
         tangential = r - along[:, None] * n
         beyond = ((tangential ** 2).sum(-1) + 1e-12).sqrt() - self.spacing
-        return along ** 2 + beyond.clamp_min(0) ** 2
+        return along, beyond.clamp_min(0)
 
     def signed_distance(self, points: Tensor) -> Tensor:
         """Coarse sdf for points away from the surface (no gradient): distance to the nearest
         vertex (over by at most about half an edge), signed by its normal. points: [N, 3] -> [N]"""
-        _, idx = self._vertex_tree.query(points.detach().cpu().double().numpy(), k=1)
+        _, idx = self._vertex_tree.query(points.detach().cpu().double().numpy(), k=1, workers=_workers(points))
         idx = torch.as_tensor(idx, dtype=torch.long, device=self.vertices.device)
         p, n = self.vertices[idx].to(points), self.vertex_normals[idx].to(points)
         r = points - p

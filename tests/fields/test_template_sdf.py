@@ -1,0 +1,87 @@
+"""The template's signed distance as a grid: the start of the canonical sdf."""
+from __future__ import annotations
+
+import pytest
+import torch
+import trimesh
+
+from imavatar.fields.geometry import GeometryField
+from imavatar.fields.presets import GeometryConfig
+from imavatar.fields.template_sdf import TemplateSDF, bake_signed_distance, template_box
+from imavatar.morphable.head import MorphableHead
+from imavatar.morphable.subject import resolve_subject
+from imavatar.morphable.template_surface import TemplateSurface
+
+RADIUS = 0.4
+
+
+@pytest.fixture(scope="module")
+def sphere():
+    mesh = trimesh.creation.icosphere(subdivisions=5, radius=RADIUS)
+    return TemplateSurface(torch.tensor(mesh.vertices, dtype=torch.float32), torch.tensor(mesh.faces), n_dense=100_000)
+
+
+@pytest.fixture(scope="module")
+def sphere_sdf(sphere):
+    lo, hi = template_box(sphere.vertices.double().numpy())
+    return TemplateSDF(40, lambda: (bake_signed_distance(sphere, lo, hi, 40), torch.from_numpy(lo),
+                                    torch.from_numpy(hi)))
+
+
+def test_baked_sphere_matches_the_analytic_distance(sphere_sdf):
+    # inside the box, within the exact band and beyond it (where values are nearest-vertex coarse)
+    x = (torch.rand(4000, 3, generator=torch.Generator().manual_seed(0)) * 2 - 1) * 0.42
+    with torch.no_grad():
+        got = sphere_sdf(x)
+    exact = x.norm(dim=-1) - RADIUS
+    near = exact.abs() < 0.05
+    # near the surface: trilinear interpolation of exact node values (cell 0.022; measured max 4.8e-4)
+    assert float((got - exact)[near].abs().max()) < 1e-3
+    assert float((got - exact).abs().max()) < 5e-3  # coarse far values (nearest vertex): measured 2.8e-3
+    assert (torch.sign(got[exact.abs() > 0.02]) == torch.sign(exact[exact.abs() > 0.02])).all()
+
+
+def test_grid_normals_follow_the_surface_and_the_field_grows_outside_the_box(sphere_sdf, sphere):
+    pts, normals, _, _ = sphere.sample(2000, torch.Generator().manual_seed(1))
+    x = pts.clone().requires_grad_(True)
+    grad, = torch.autograd.grad(sphere_sdf(x).sum(), x)
+    angle = torch.rad2deg(torch.acos(torch.nn.functional.cosine_similarity(grad, normals, -1).clamp(-1, 1)))
+    assert float(angle.mean()) < 2.0  # measured 1.2 deg
+    far = torch.tensor([[2.0, 0.0, 0.0], [0.0, -3.0, 0.0]])
+    with torch.no_grad():
+        out = sphere_sdf(far)
+    assert torch.allclose(out, far.norm(dim=-1) - RADIUS, atol=1e-3)  # box distance + the face's value
+
+
+def test_attached_prior_is_the_field_until_the_network_learns(sphere_sdf):
+    field = GeometryField(GeometryConfig(n_layers=2, hidden=32, feature_dim=8, n_freqs=2))
+    field.attach_prior(sphere_sdf)
+    x = torch.rand(300, 3) - 0.5
+    with torch.no_grad():
+        assert torch.allclose(field.sdf(x), sphere_sdf(x), atol=1e-6)
+    field.sdf(x).sum().backward()
+    g = field.layers[-1].parametrizations.weight.original0.grad
+    assert g is not None and float(g[0].abs().sum()) > 0  # the residual's scale can grow from zero
+
+
+def test_loading_a_state_dict_does_not_bake_again(sphere_sdf):
+    state = sphere_sdf.state_dict()
+    calls = []
+    loaded = TemplateSDF(40, lambda: calls.append(1))
+    loaded.load_state_dict(state)
+    x = torch.rand(50, 3) - 0.5
+    with torch.no_grad():
+        assert torch.equal(loaded(x), sphere_sdf(x)) and not calls
+
+
+def test_the_heads_grid_reproduces_its_canonical_surface():
+    head = MorphableHead(resolve_subject("builtin:0"))
+    prior = TemplateSDF.from_head(head, resolution=96)
+    surface = TemplateSurface.from_head(head, n_dense=20_000)
+    pts, normals, _, _ = surface.sample(3000, torch.Generator().manual_seed(2))
+    x = pts.clone().requires_grad_(True)
+    f = prior(x)
+    grad, = torch.autograd.grad(f.sum(), x)
+    angle = torch.rad2deg(torch.acos(torch.nn.functional.cosine_similarity(grad, normals, -1).clamp(-1, 1)))
+    # measured at 96^3: |f| mean 1.9e-4 scaled units, normal error mean 3.6 deg (128^3: 1.1e-4, 2.9 deg)
+    assert float(f.detach().abs().mean()) < 3e-4 and float(angle.mean()) < 4.5
