@@ -24,3 +24,23 @@ def check_options(kind, values: dict, what: str) -> None:
     unknown = sorted(set(values) - known)
     if unknown:
         raise ImavatarError(f"{what}: unknown {kind.__name__} option(s) {unknown}, expected some of {sorted(known)}")
+
+
+def choice(default, choices):
+    """A config dataclass field that holds one of `choices`: check_choices checks it, the CLI offers them."""
+    from dataclasses import field
+
+    return field(default=default, metadata={"choices": tuple(choices)})
+
+
+def check_choices(config) -> None:
+    """Raise ImavatarError naming the flag when a field of dataclass `config` (or of one nested in it) declared
+    with choice() holds another value."""
+    from dataclasses import fields, is_dataclass
+
+    for f in fields(config):
+        value, allowed = getattr(config, f.name), f.metadata.get("choices")
+        if is_dataclass(value):
+            check_choices(value)
+        elif allowed is not None and value not in allowed:
+            raise ImavatarError(f"--{f.name.replace('_', '-')} must be one of {', '.join(allowed)}, got '{value}'")

@@ -1,6 +1,10 @@
 """imavatar demo: the main job on the built-in subject, end to end."""
 from __future__ import annotations
 
+from ._options import add_config_arguments, config_from_args
+from .synth import defaults as synth_defaults
+
+SYNTH_OPTIONS = ("resolution", "detail", "train_frames", "test_frames")
 HELP = "synthesise the built-in subject, train a small avatar, evaluate, export a mesh, save a viewer screenshot"
 
 
@@ -9,11 +13,7 @@ def add_arguments(parser) -> None:
     parser.add_argument("--subject", default="builtin:0")
     parser.add_argument("--minutes", type=float, default=10.0, help="training time budget")
     parser.add_argument("--iters", type=int, help="train this many steps instead of a time budget")
-    parser.add_argument("--synth-res", type=int, default=128, help="resolution of the synthetic images")
-    parser.add_argument("--detail", default="full", choices=["full", "none"],
-                        help="the subject's geometry beyond the morphable head (identity, skin relief, hair)")
-    parser.add_argument("--train-frames", type=int, default=300)
-    parser.add_argument("--test-frames", type=int, default=60)
+    add_config_arguments(parser, synth_defaults(), rename={"resolution": "synth_res"}, only=SYNTH_OPTIONS)
     parser.add_argument("--res", type=int, default=128, help="training (and evaluation) resolution")
     parser.add_argument("--eval-frames", type=int, default=20, help="test frames evaluated")
     parser.add_argument("--no-viewer", action="store_true", help="do not open the viewer even with a display")
@@ -35,15 +35,14 @@ def run(args) -> int:
 
 
 def _synthesise(args, data):
-    from imavatar.data.synth import SynthConfig, generate
+    from imavatar.data.synth import generate
     from imavatar.morphable.subject import resolve_subject
 
     print(f"[1/5] synthetic subject {args.subject} -> {data}")
     if (data / "test" / "flame_params.json").is_file():
         print("      (already there, reused)")
     else:
-        cfg = SynthConfig(resolution=args.synth_res, train_frames=args.train_frames, test_frames=args.test_frames,
-                          detail=args.detail)
+        cfg = config_from_args(args, synth_defaults())
         summary = generate(data, resolve_subject(args.subject), cfg, overwrite=True)
         print(f"      {summary['splits']['train']['frames']} train + {summary['splits']['test']['frames']} test frames "
               f"in {summary['seconds']:.1f} s")

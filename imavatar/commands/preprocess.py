@@ -3,6 +3,9 @@ from __future__ import annotations
 
 import os
 
+from ._options import add_config_arguments, config_from_args
+
+OPTIONS = ("fps", "resolution", "test_from", "max_frames", "preview", "tracking.iters")  # PreprocessConfig's flags
 HELP = "make a training dataset from your own video: crop, masks, landmarks, head tracking"
 
 
@@ -19,22 +22,20 @@ def add_arguments(parser) -> None:
     parser.add_argument("--shape-dims", type=int, default=None, metavar="N",
                         help="shape components fitted: FLAME's 0..300 (default 100), the built-in space's 0..30 "
                              "(default all); 0 keeps the mean shape")
-    parser.add_argument("--fps", type=float, default=25.0, help="frames per second taken from the video")
-    parser.add_argument("--res", type=int, default=256, help="crop size in pixels (square)")
+    add_config_arguments(parser, defaults(), rename={"resolution": "res"}, only=OPTIONS)
     cam = parser.add_mutually_exclusive_group()
     cam.add_argument("--focal", type=float, default=None, help="focal length / crop size (default 2.4)")
     cam.add_argument("--intrinsics", default=None, metavar="fx,fy,cx,cy",
                      help="camera of the crop as fractions of its size")
-    parser.add_argument("--test-from", type=float, default=None, metavar="SECONDS",
-                        help="frames from this time on form the test sequence (default: the last 10%%)")
-    parser.add_argument("--max-frames", type=int, default=None, help="use only the first N frames")
-    parser.add_argument("--iters", type=int, default=None, help="tracking steps (default 500)")
-    parser.add_argument("--preview", choices=("png", "mp4", "both"), default="png",
-                        help="png: a grid of a few frames; mp4: every frame as a video; both (default png)")
     parser.add_argument("--mediapipe-python", default=None, metavar="PATH",
                         help="interpreter with mediapipe==0.10.21 (default: this one or .venv-preprocess)")
     parser.add_argument("--overwrite", action="store_true", help="replace an earlier output of this command")
     parser.add_argument("--quiet", action="store_true", help="no progress bars")
+
+
+def defaults():
+    from ..preprocess.pipeline import PreprocessConfig
+    return PreprocessConfig()
 
 
 def _intrinsics(text: str):
@@ -55,13 +56,10 @@ def run(args) -> int:
     from ..morphable.builtin.shape_space import FIT_PRIOR, builtin_shape_space
     from ..morphable.flame import load_flame_shape_space
     from ..morphable.subject import SPACE_SUBJECT, resolve_subject
-    from ..preprocess.pipeline import DEFAULT_FOCAL, PreprocessConfig, preprocess
+    from ..preprocess.pipeline import DEFAULT_FOCAL, preprocess
 
-    cfg = PreprocessConfig(fps=args.fps, resolution=args.res, focal=args.focal or DEFAULT_FOCAL,
-                           intrinsics=_intrinsics(args.intrinsics) if args.intrinsics else None,
-                           test_from=args.test_from, max_frames=args.max_frames, preview=args.preview)
-    if args.iters is not None:
-        cfg.tracking.iters = args.iters
+    cfg = config_from_args(args, defaults())
+    cfg.focal, cfg.intrinsics = args.focal or DEFAULT_FOCAL, _intrinsics(args.intrinsics) if args.intrinsics else None
     shape_dirs = None
     subject = args.subject or SPACE_SUBJECT
     if args.flame:
@@ -84,7 +82,8 @@ def run(args) -> int:
     print(f"{s['kept']} of {s['frames']} frames have a face ({s['second_pass']} landmarked on the crop, "
           f"{s['searched']} found by the small-face search); {s['seconds']:.1f} s")
     print(f"  fit: landmark reprojection error mean {s['fit_error_px']:.2f} px, 95th percentile "
-          f"{s['fit_error_px_p95']:.2f} px, max {s['fit_error_px_max']:.2f} px (per-frame RMS, {args.res} px crops)")
+          f"{s['fit_error_px_p95']:.2f} px, max {s['fit_error_px_max']:.2f} px "
+          f"(per-frame RMS, {cfg.resolution} px crops)")
     print(f"  shape: {s['shape_note']}")
     if s["dropped"]:
         shown = ", ".join(str(i) for i in s["dropped"][:20]) + (" ..." if len(s["dropped"]) > 20 else "")

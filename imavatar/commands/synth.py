@@ -1,7 +1,16 @@
 """`imavatar synth`: render the synthetic train/test benchmark of a morphable head."""
 from __future__ import annotations
 
+from ._options import add_config_arguments, config_from_args
+
 HELP = "render a synthetic benchmark (train: speech-like, test: stronger expressions and poses)"
+RENAME = {"resolution": "res"}
+
+
+def defaults():
+    """SynthConfig as the command's defaults: a subject with detail (the library's default is none)."""
+    from ..data.synth import SynthConfig
+    return SynthConfig(detail="full")
 
 
 def add_arguments(parser) -> None:
@@ -10,32 +19,19 @@ def add_arguments(parser) -> None:
     group.add_argument("--subject", default=None, metavar="builtin:K",
                        help="built-in head K or a head file (default builtin:0)")
     group.add_argument("--flame", default=None, metavar="generic_model.pkl", help="your own FLAME model file")
-    parser.add_argument("--res", type=int, default=128, help="image size in pixels (square)")
-    parser.add_argument("--train-frames", type=int, default=300)
-    parser.add_argument("--test-frames", type=int, default=60)
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--supersample", type=int, default=3, help="odd number of samples per pixel side")
-    parser.add_argument("--train-expr-norm", type=float, default=None,
-                        help="largest expression norm in training (test: 2-4x this)")
-    parser.add_argument("--detail", default="full", choices=["full", "none"],
-                        help="full: the subject has identity, skin relief and hair the head lacks (the data still "
-                             "names the head as its subject); none: render the head itself (default full)")
+    add_config_arguments(parser, defaults(), rename=RENAME)
     parser.add_argument("--overwrite", action="store_true", help="replace an earlier synthetic output")
     parser.add_argument("--quiet", action="store_true", help="no progress bars")
 
 
 def run(args) -> int:
     from ..morphable.subject import resolve_subject
-    from ..data.synth import SynthConfig, generate
-    from ..data.trajectory import MotionConfig
+    from ..data.synth import generate
 
     spec = resolve_subject(args.subject, args.flame)
-    motion = MotionConfig() if args.train_expr_norm is None else MotionConfig(train_expr_norm=args.train_expr_norm)
-    cfg = SynthConfig(resolution=args.res, train_frames=args.train_frames, test_frames=args.test_frames,
-                      seed=args.seed, supersample=args.supersample, motion=motion,
-                      detail=args.detail)
+    cfg = config_from_args(args, defaults())
     summary = generate(args.out, spec, cfg, overwrite=args.overwrite, progress=not args.quiet)
-    print(f"subject {summary['subject']} (detail {summary['detail']}), {args.res}x{args.res} px, "
+    print(f"subject {summary['subject']} (detail {summary['detail']}), {cfg.resolution}x{cfg.resolution} px, "
           f"{summary['seconds']:.1f} s")
     for name, s in summary["splits"].items():
         print(f"  {name:5s} {s['frames']:5d} frames  -> {s['path']}")

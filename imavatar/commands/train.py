@@ -2,50 +2,10 @@
 from __future__ import annotations
 
 import argparse
-from dataclasses import fields
 
-from ._options import add_trust_option
+from ._options import add_config_arguments, add_trust_option, config_from_args
 
 HELP = "train an implicit morphable avatar on a dataset (DIR/train)"
-
-
-def add_config_arguments(parser: argparse.ArgumentParser) -> None:
-    """One --flag per TrainConfig field, its docstring as help."""
-    from imavatar.train.config import TrainConfig
-
-    docs = _field_docs(TrainConfig)
-    for f in fields(TrainConfig):
-        flag = "--" + f.name.replace("_", "-")
-        if f.type in ("bool", bool):
-            parser.add_argument(flag, action=argparse.BooleanOptionalAction, default=None, help=docs.get(f.name))
-        else:
-            kind = {"int": int, "float": float, "str": str}.get(str(f.type), str)
-            parser.add_argument(flag, type=kind, default=None, help=f"{docs.get(f.name, '')} (default {f.default})")
-
-
-def _field_docs(cls) -> dict:
-    import ast
-    import inspect
-    import textwrap
-
-    tree = ast.parse(textwrap.dedent(inspect.getsource(cls)))
-    body = tree.body[0].body
-    docs = {}
-    for a, b in zip(body, body[1:]):
-        if isinstance(a, ast.AnnAssign) and isinstance(b, ast.Expr) and isinstance(getattr(b, "value", None), ast.Constant):
-            docs[a.target.id] = str(b.value.value)
-    return docs
-
-
-def config_from_args(args):
-    from imavatar.train.config import TrainConfig
-
-    cfg = TrainConfig()
-    for f in fields(TrainConfig):
-        value = getattr(args, f.name, None)
-        if value is not None:
-            setattr(cfg, f.name, value)
-    return cfg
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -60,17 +20,19 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--device", default="auto", help="auto, cpu or cuda[:N]")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     add_trust_option(parser)
-    add_config_arguments(parser)
+    from imavatar.train.config import TrainConfig
+    add_config_arguments(parser, TrainConfig())
 
 
 def run(args) -> int:
     from imavatar.errors import ImavatarError
+    from imavatar.train.config import TrainConfig
     from imavatar.train.model_io import resolve_device
     from imavatar.train.trainer import Trainer
 
     if args.iters is None and args.minutes is None:
         raise ImavatarError("train: give --iters N or --minutes T")
-    cfg = config_from_args(args)
+    cfg = config_from_args(args, TrainConfig())
     if args.no_flame_loss:
         cfg.flame_weight = 0.0
         cfg.flame_distance_weight = 0.0

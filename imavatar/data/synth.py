@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ..errors import ImavatarError
+from ..errors import ImavatarError, check_choices, choice
 from ..morphable.detail import DETAIL_LEVELS, DetailedHead, subject_seed
 from ..morphable.head import MorphableHead
 from ..morphable.spec import HeadSpec
@@ -39,15 +39,26 @@ MARKER = "synthetic"  # top-level json key that marks a folder written by this g
 @dataclass
 class SynthConfig:
     resolution: int = 128
+    """image size in pixels (square)"""
     train_frames: int = 300
+    """frames of the training sequence"""
     test_frames: int = 60
+    """frames of the test sequence"""
     seed: int = 0
-    supersample: int = 3  # odd; s x s samples per pixel for anti-aliasing
-    fill: float = 0.75  # fraction of the frame the rest-pose head (+ neck) spans
-    bbox_margin: float = 0.1  # bbox = keypoint box grown by this fraction per side
-    chunk: int = 32  # frames posed per batch
-    detail: str = "none"  # "full": render a subject with detail the head lacks (the CLI's default)
+    """random seed of the trajectories"""
+    supersample: int = 3
+    """odd number of samples per pixel side (anti-aliasing)"""
+    fill: float = 0.75
+    """fraction of the frame the rest-pose head (+ neck) spans"""
+    bbox_margin: float = 0.1
+    """bbox = keypoint box grown by this fraction per side"""
+    chunk: int = 32
+    """frames posed per batch"""
+    detail: str = choice("none", DETAIL_LEVELS)
+    """full: the subject has identity, skin relief and hair the head lacks (the data still names the head as
+    its subject); none: render the head itself (the commands' default is full)"""
     motion: MotionConfig = field(default_factory=MotionConfig)
+    """the trajectories' ranges"""
 
 
 def synthetic_intrinsics(vertices: np.ndarray, fill: float, distance: float = DEFAULT_DISTANCE) -> np.ndarray:
@@ -128,8 +139,7 @@ def generate(out_dir: str | Path, spec: HeadSpec, cfg: SynthConfig | None = None
     if cfg.train_frames < 1 or cfg.test_frames < 1:
         raise ImavatarError(f"synth: need at least one train and one test frame, got "
                             f"{cfg.train_frames} and {cfg.test_frames}")
-    if cfg.detail not in DETAIL_LEVELS:
-        raise ImavatarError(f"synth: --detail must be one of {', '.join(DETAIL_LEVELS)}, got '{cfg.detail}'")
+    check_choices(cfg)
     if not spec.has_landmarks:  # every frame records the subject's 68 keypoints
         raise ImavatarError(f"synth: {spec.missing_landmarks('a dataset (its keypoints)')}")
     t0 = time.perf_counter()

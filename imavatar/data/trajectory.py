@@ -23,17 +23,28 @@ NECK, JAW, EYE_L, EYE_R = (JOINT_NAMES.index(n) for n in ("neck", "jaw", "eye_l"
 
 @dataclass
 class MotionConfig:
-    train_expr_components: int = 10  # active expression components in training
-    train_expr_norm: float = 1.0  # max ||psi|| over the training frames
+    train_expr_components: int = 10
+    """active expression components in training"""
+    train_expr_norm: float = 1.0
+    """largest expression norm ||psi|| in training (test: test_expr_scale x this)"""
     test_expr_components: int = 20
-    test_expr_scale: tuple[float, float] = (2.0, 4.0)  # test ||psi|| in this range x train_expr_norm
-    train_jaw_max: float = 0.12  # rad; training jaw opening in [0, train_jaw_max]
-    test_jaw: tuple[float, float] = (0.2, 0.45)  # rad; test jaw opening
-    train_neck_max: float = 0.1  # rad; training neck rotation magnitude in [0, train_neck_max]
-    test_neck: tuple[float, float] = (0.16, 0.3)  # rad; test neck rotation magnitude
-    eye_max: float = 0.05  # rad; gaze magnitude, train and test
-    syllable_frames: float = 2.0  # smoothing (Gaussian sigma, frames) of mouth motion
-    head_frames: float = 12.0  # smoothing of neck and gaze motion
+    """active expression components in the test sequence"""
+    test_expr_scale: tuple[float, float] = (2.0, 4.0)
+    """test ||psi|| in this range x train_expr_norm"""
+    train_jaw_max: float = 0.12
+    """training jaw opening in [0, this] (rad)"""
+    test_jaw: tuple[float, float] = (0.2, 0.45)
+    """test jaw opening range (rad)"""
+    train_neck_max: float = 0.1
+    """training neck rotation magnitude in [0, this] (rad)"""
+    test_neck: tuple[float, float] = (0.16, 0.3)
+    """test neck rotation magnitude range (rad)"""
+    eye_max: float = 0.05
+    """gaze magnitude, train and test (rad)"""
+    syllable_frames: float = 2.0
+    """smoothing (Gaussian sigma, frames) of mouth motion"""
+    head_frames: float = 12.0
+    """smoothing of neck and gaze motion"""
 
     def to_json(self) -> dict:
         return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}

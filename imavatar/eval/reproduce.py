@@ -7,15 +7,17 @@ A run with metrics.json is skipped; one with only a checkpoint is resumed to its
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 import torch
 from tqdm import tqdm
 
-from ..errors import ImavatarError
+from ..errors import ImavatarError, choice
 from ..methods import METHODS
+from ..morphable.detail import DETAIL_LEVELS
+from ..train.config import TrainConfig
 
 TABLE_METRICS = ("keypoint_error_px", "normal_error_deg", "l1", "psnr", "ssim", "lpips")
 PLOT_METRICS = ("keypoint_error_px", "normal_error_deg")
@@ -26,17 +28,27 @@ PLOT_SCALARS = ("expression_norm", "jaw_magnitude")
 class ReproduceConfig:
     subjects: list
     methods: tuple = tuple(METHODS)
-    minutes: float | None = 10.0  # training budget per run
-    iters: int | None = None  # or a step budget (exactly reproducible)
+    minutes: float | None = 10.0
+    """training budget of every run (minutes)"""
+    iters: int | None = None
+    """or a step budget of every run (exactly reproducible)"""
     resolution: int = 64
+    """image resolution of the synthetic subjects"""
     train_frames: int = 120
+    """training frames per subject"""
     test_frames: int = 30
+    """test frames per subject"""
     eval_frames: int | None = None
-    eval_mesh_resolution: int = 128  # marching-cubes grid of the chamfer meshes
+    """evaluate at most this many test frames"""
+    eval_mesh_resolution: int = 128
+    """marching-cubes grid of the chamfer meshes"""
     grid_columns: int = 4
+    """methods per row of the Fig. 3 grid"""
     device: str = "cpu"
-    train_overrides: dict = field(default_factory=dict)
-    detail: str = "full"  # the subjects' geometry beyond the morphable head (synth --detail)
+    train: TrainConfig = field(default_factory=TrainConfig)
+    """every run's training settings (its method and resolution are the run's)"""
+    detail: str = choice("full", DETAIL_LEVELS)
+    """the synthetic subjects' geometry beyond the morphable head (see imavatar synth)"""
 
 
 def parse_subjects(text: str) -> list:
@@ -76,7 +88,6 @@ def run_one(data: Path, run_dir: Path, subject: str, method: str, cfg: Reproduce
     """Train (or resume) one run to its budget, evaluate on the test split, write metrics.json."""
     from .evaluate import evaluate
     from .report import to_jsonable
-    from ..train.config import TrainConfig
     from ..train.model_io import load_trained_avatar
     from ..train.trainer import CKPT_NAME, Trainer
 
@@ -84,7 +95,7 @@ def run_one(data: Path, run_dir: Path, subject: str, method: str, cfg: Reproduce
     if done.is_file():
         return json.loads(done.read_text())
     resume = (run_dir / CKPT_NAME).is_file()
-    tc = TrainConfig(method=method, resolution=cfg.resolution, **cfg.train_overrides)
+    tc = replace(cfg.train, method=method, resolution=cfg.resolution)
     trainer = Trainer(data, run_dir, None if resume else tc, subject=subject, device=cfg.device, resume=resume,
                       progress=False)
     minutes = None if cfg.minutes is None else max(0.0, cfg.minutes - trainer.elapsed / 60)

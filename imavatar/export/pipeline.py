@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ..errors import ImavatarError
+from ..errors import ImavatarError, check_choices, choice
 from ..morphable.spec import JOINT_NAMES, N_EXPR, PARENTS
 from .decimate import closest_surface_points, decimate_to, interpolate
 from .gltf import Texture, build_gltf, encode_png, to_glb_bytes
@@ -18,13 +18,20 @@ from .uv import bake_texture, unwrap
 
 @dataclass
 class ExportOptions:
-    res: int = 256  # marching-cubes resolution (checkpoints)
+    res: int = 256
+    """marching-cubes grid resolution (checkpoints)"""
     expressions: int = N_EXPR
-    texture: str = "vertex"  # vertex | uv
+    """number of expression morph targets"""
+    texture: str = choice("vertex", ("vertex", "uv"))
+    """vertex colours, or a UV texture (xatlas unwrap)"""
     texture_size: int = 1024
-    correctives: str = "morph"  # morph | none
-    decimate: int | None = None  # target face count
-    animation: str | None = None  # flame_params.json (or its folder)
+    """UV texture width and height"""
+    pose_correctives: str = choice("morph", ("morph", "none"))
+    """36 pose-corrective morph targets driven by the joint rotations (see the sidecar)"""
+    decimate: int | None = None
+    """decimate to about this many faces"""
+    animation: str | None = None
+    """flame_params.json (or its folder): adds keyframed morph weights and joint rotations at 25 fps"""
     device: str = "cpu"
     progress: bool = True
     trust: bool = False  # open checkpoints that need the full unpickler (--trust-checkpoint)
@@ -32,10 +39,7 @@ class ExportOptions:
     def check(self) -> None:
         if not 0 <= self.expressions <= N_EXPR:
             raise ImavatarError(f"--expressions {self.expressions}: expected 0..{N_EXPR}")
-        if self.texture not in ("vertex", "uv"):
-            raise ImavatarError(f"--texture {self.texture}: expected vertex or uv")
-        if self.correctives not in ("morph", "none"):
-            raise ImavatarError(f"--pose-correctives {self.correctives}: expected morph or none")
+        check_choices(self)
         if self.res < 8:
             raise ImavatarError(f"--res {self.res}: expected a grid resolution of at least 8")
         if not 8 <= self.texture_size <= 8192:
@@ -141,7 +145,7 @@ def export_avatar(src: str, out: str | Path, opts: ExportOptions | None = None) 
         rig = rig.subset(vmap, faces)  # seams split vertices; their attributes are copied
         image = bake_texture(uv, rig.faces, opts.texture_size, sampler(rig))
         texture = Texture(encode_png(image), uv)
-    correctives = opts.correctives == "morph"
+    correctives = opts.pose_correctives == "morph"
     kf = keyframes(rig, anim[0], anim[1], correctives) if anim is not None else None
     gltf, facts = build_gltf(rig, correctives, texture, kf)
     out.parent.mkdir(parents=True, exist_ok=True)

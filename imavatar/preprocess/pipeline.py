@@ -21,7 +21,7 @@ from ..data import images as io
 from ..data.camera import intrinsics_matrix
 from ..data.format import JSON_NAME, Frame, Sequence, bbox_from_keypoints, write_sequence
 from ..data.output import replace_own_folder
-from ..errors import ImavatarError
+from ..errors import ImavatarError, check_choices, choice
 from ..morphable.flame import with_shape
 from ..morphable.head import MorphableHead
 from ..morphable.spec import HeadSpec
@@ -40,14 +40,19 @@ DEFAULT_FOCAL = 2.4  # fx / S of the crop: a phone camera (~65 deg field of view
 
 @dataclass
 class PreprocessConfig:
-    fps: float | None = 25.0  # resample the video to this rate (None: keep the video's)
+    fps: float | None = 25.0
+    """frames per second taken from the video (None: the video's own)"""
     resolution: int = 256
+    """crop size in pixels (square)"""
     focal: float = DEFAULT_FOCAL  # fx / S = fy / S of the crop, principal point at the centre
     intrinsics: tuple[float, float, float, float] | None = None  # (fx, fy, cx, cy) / S, overrides focal
-    test_from: float | None = None  # seconds; None: the last 10% of the kept frames
+    test_from: float | None = None
+    """frames from this time on (seconds) form the test sequence (default: the last 10% of the kept frames)"""
     max_frames: int | None = None
+    """use only the first N frames"""
     max_side: int = 1280  # decoded frames are shrunk to this longer side
-    preview: str = "png"  # 'png' (grid of a few frames), 'mp4' (every frame) or 'both'
+    preview: str = choice("png", PREVIEW_KINDS)
+    """png: a grid of a few frames; mp4: every frame as a video; both"""
     preview_cells: int = 12
     n_shape_min: int = 100  # shape_params are written with at least this many values (the format's 100)
     detect: DetectConfig = field(default_factory=DetectConfig)
@@ -160,8 +165,7 @@ def preprocess(source: str | Path, out: str | Path, spec: HeadSpec, cfg: Preproc
     cfg = cfg or PreprocessConfig()
     if cfg.resolution < 32:
         raise ImavatarError(f"--res must be >= 32 pixels, got {cfg.resolution}")
-    if cfg.preview not in PREVIEW_KINDS:
-        raise ImavatarError(f"--preview: expected one of {', '.join(PREVIEW_KINDS)}, got '{cfg.preview}'")
+    check_choices(cfg)
     t0 = time.perf_counter()
     out = Path(out)
     if out.exists() and not overwrite:

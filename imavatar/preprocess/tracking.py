@@ -122,7 +122,8 @@ class LandmarkModel(nn.Module):
 @dataclass
 class TrackingConfig:
     iters_rigid: int = 150  # Adam steps on neck rotation + translation only
-    iters: int = 500  # Adam steps on everything
+    iters: int = 500
+    """tracking steps (Adam on everything, after iters_rigid steps on the neck rotation and translation)"""
     lr: float = 0.02
     sigma: float = 0.01  # Cauchy scale of the reprojection error, fraction of the image size
     jaw_weight: float = 0.5  # loss weight of the jaw-line landmarks (contours differ between conventions)

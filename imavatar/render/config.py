@@ -3,7 +3,7 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass
 
-from ..errors import check_options
+from ..errors import check_options, choice
 
 
 @dataclass
@@ -12,6 +12,7 @@ class TracerConfig:
     bounding_radius: float = 1.2
     """rays are traced inside this sphere (scaled units; the scaled head is ~0.64 wide)"""
     bounding_center: tuple = (0.0, 0.0, 0.0)
+    """centre of that sphere"""
     # ---- dense reference tracer
     n_samples: int = 64
     """uniform samples per ray for rays sphere tracing did not resolve (IDR: 100)"""
@@ -47,7 +48,7 @@ class TracerConfig:
     """samples of that local march"""
     local_window: float = 0.1
     """half-length of the local march window around the mesh depth (scaled units)"""
-    rasterizer: str = "gl"
+    rasterizer: str = choice("gl", ("gl", "cpu"))
     """'gl' (moderngl, headless EGL) or 'cpu' (brute-force ray casting, small meshes only)"""
 
     def to_dict(self) -> dict:

@@ -1,10 +1,13 @@
 """Training settings. Field docstrings double as the CLI help of `imavatar train`."""
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 
-from ..errors import ImavatarError, check_options
-
+from ..errors import ImavatarError, check_choices, check_options, choice
+from ..fields.presets import PRESETS
+from ..methods import METHODS
+from ..render.config import TracerConfig
+from ..render.renderer import TRACERS
 
 INITS = ("template", "sphere")
 
@@ -12,14 +15,15 @@ INITS = ("template", "sphere")
 LEGACY = {"init": "sphere", "flame_distance_weight": 0.0, "lr_warmup": 0, "deformation_init": "distill",
           "grad_clip": 0.0}
 DEFORMATION_INITS = ("prior", "distill")
+FLAT_TRACING = ("mesh_refresh_every", "mesh_resolution")  # TracerConfig fields that configs held before `tracing`
 
 
 @dataclass
 class TrainConfig:
-    method: str = "imavatar"
+    method: str = choice("imavatar", METHODS)
     """imavatar, imavatar-unsup (no FLAME loss, the paper's 'Ours-'), a deformation baseline (cnet, fwdskin,
     bmorph, dnet) or nerface (a volume-rendered radiance field)"""
-    preset: str = "cpu"
+    preset: str = choice("cpu", PRESETS)
     """network sizes: 'cpu' (small, for a laptop CPU), 'cpu-hash' (the same with a hash-grid geometry) or
     'paper' (the paper's sizes)"""
     resolution: int = 0
@@ -70,13 +74,13 @@ class TrainConfig:
     """steps between FLAME distance milestones (halving every 500 steps let the surface drift from
     the template faster than photometric detail grew: 30 deg test normal error after a 10-minute
     demo against 21 deg after 3 minutes)"""
-    init: str = "template"
+    init: str = choice("template", INITS)
     """'template': fit the canonical sdf to the morphable head's canonical surface and distill its E, P, W
     into the deformation field before training (seconds); 'sphere': the paper's sphere start"""
     init_geometry_steps: int = 600
     """Adam steps of the template fit of the sdf (3-minute runs: 21.4 dB test face PSNR after 600
     steps against 19.8 after 200)"""
-    deformation_init: str = "prior"
+    deformation_init: str = choice("prior", DEFORMATION_INITS)
     """template start of the deformation field: 'prior' adds the template's E, P, W (a grid of nearest
     template vertices, blended trilinearly) to the learned ones, so the field starts exactly as the
     template deforms and learns the person's difference; 'distill' fits the network alone to them"""
@@ -93,12 +97,10 @@ class TrainConfig:
     """IDR's eikonal regulariser on random canonical points"""
     eikonal_points: int = 512
     """random canonical points per step for the eikonal term"""
-    tracer: str = "fast"
+    tracer: str = choice("fast", TRACERS)
     """'fast' (mesh-seeded correspondences) or 'dense' (the reference ray marcher); nerface volume-renders"""
-    mesh_refresh_every: int = 100
-    """steps between coarse-mesh refreshes of the fast path"""
-    mesh_resolution: int = 64
-    """marching-cubes grid of the fast path's coarse mesh"""
+    tracing: TracerConfig = field(default_factory=lambda: TracerConfig(mesh_refresh_every=100))
+    """the tracers' settings, one flag per field (training refreshes the coarse mesh every 100 steps)"""
     latent_dim: int = 0
     """per-frame latent code length for the geometry (0 = none; nerface always has one, 32 values by default)"""
     refine_pose: bool = False
@@ -117,25 +119,15 @@ class TrainConfig:
 
     @classmethod
     def from_dict(cls, data: dict) -> "TrainConfig":
-        """A stored config; options it predates take the values that reproduce its run (LEGACY)."""
+        """A stored config; options it predates take the values that reproduce its run (LEGACY). Flat
+        configs, written before the tracer's settings were nested, held FLAT_TRACING beside the others."""
+        data = {**LEGACY, **data}
+        tracing = data.pop("tracing", None) or {k: data.pop(k) for k in FLAT_TRACING if k in data}
         check_options(cls, data, "training config")
-        return cls(**{**LEGACY, **data})
+        return cls(**data, tracing=TracerConfig.from_dict({**cls().tracing.to_dict(), **tracing}, "training config"))
 
     def validate(self) -> None:
-        from ..methods import METHODS
-        from ..render.renderer import TRACERS
-        if self.tracer not in TRACERS:
-            raise ImavatarError(f"--tracer must be 'fast' or 'dense', got '{self.tracer}'")
-        if self.method not in METHODS:
-            raise ImavatarError(f"--method must be one of {list(METHODS)}, got '{self.method}'")
-        from ..fields.presets import PRESETS
-        if self.preset not in PRESETS:
-            raise ImavatarError(f"--preset must be one of {list(PRESETS)}, got '{self.preset}'")
-        if self.init not in INITS:
-            raise ImavatarError(f"--init must be one of {list(INITS)}, got '{self.init}'")
-        if self.deformation_init not in DEFORMATION_INITS:
-            raise ImavatarError(f"--deformation-init must be one of {list(DEFORMATION_INITS)}, got "
-                                f"'{self.deformation_init}'")
+        check_choices(self)
         if self.template_prior_resolution < 2:
             raise ImavatarError(f"--template-prior-resolution must be >= 2, got {self.template_prior_resolution}")
         if self.resolution < 0:
@@ -146,10 +138,11 @@ class TrainConfig:
         if self.flame_distance_weight < 0 or not 0 < self.flame_distance_decay <= 1:
             raise ImavatarError(f"--flame-distance-weight must be >= 0 and --flame-distance-decay in (0, 1], got "
                                 f"{self.flame_distance_weight} and {self.flame_distance_decay}")
-        for name in ("rays", "val_every", "ckpt_every", "mesh_refresh_every",
-                     "flame_distance_every"):
-            if getattr(self, name) < 1:
-                raise ImavatarError(f"--{name.replace('_', '-')} must be >= 1, got {getattr(self, name)}")
+        for name, value in (("rays", self.rays), ("val_every", self.val_every), ("ckpt_every", self.ckpt_every),
+                            ("mesh_refresh_every", self.tracing.mesh_refresh_every),
+                            ("flame_distance_every", self.flame_distance_every)):
+            if value < 1:
+                raise ImavatarError(f"--{name.replace('_', '-')} must be >= 1, got {value}")
         if self.grad_clip < 0:
             raise ImavatarError(f"--grad-clip must be >= 0 (0 = off), got {self.grad_clip}")
         if not self.table_lr_factor > 0:

@@ -26,7 +26,6 @@ from ..fields.presets import FieldsConfig, preset
 from ..morphable.flame import load_flame
 from ..morphable.spec import HeadSpec
 from ..morphable.subject import DEFAULT_SUBJECT, resolve_subject
-from ..render.config import TracerConfig
 from ..render.rays import Rays
 from ..models import losses as L
 from .checkpoint import keep_periodic_copy, load_checkpoint, save_checkpoint
@@ -92,19 +91,17 @@ class Trainer:
             self.spec, self.subject = HeadSpec.from_arrays(state["head"], str(self.ckpt_path)), subject
         else:
             self.spec, self.subject = training_subject(split, subject, flame)
-        fields = None
         if state is not None and "fields" in state:  # the architecture the run was trained with
             fields = FieldsConfig.from_dict(state["fields"], str(self.ckpt_path))
-        elif cfg.init == "template" and cfg.deformation_init == "prior":
+        else:
             fields = preset(cfg.preset, cfg.latent_dim)
-            fields.deformation.template_prior = cfg.template_prior_resolution
-        self.avatar = build_avatar(self.spec, cfg.preset, cfg.latent_dim, self.device, method=cfg.method,
-                                   fields=fields)
+            if cfg.init == "template" and cfg.deformation_init == "prior":
+                fields.deformation.template_prior = cfg.template_prior_resolution
+        self.avatar = build_avatar(self.spec, cfg.preset, device=self.device, method=cfg.method, fields=fields)
         # methods that always carry a per-frame code (NerFACE) say how long it is
-        latent_dim = getattr(self.avatar, "frame_latent_dim", cfg.latent_dim)
+        latent_dim = getattr(self.avatar, "frame_latent_dim", fields.geometry.latent_dim)
         self.codes = FrameCodes(len(self.dataset), latent_dim, cfg.refine_pose).to(self.device)
-        self.renderer = make_renderer(self.avatar, cfg.tracer, TracerConfig(mesh_refresh_every=cfg.mesh_refresh_every,
-                                                                            mesh_resolution=cfg.mesh_resolution))
+        self.renderer = make_renderer(self.avatar, cfg.tracer, cfg.tracing)
         groups = parameter_groups(self.avatar, cfg.table_lr_factor)
         groups[0]["params"] += [p for p in self.codes.parameters() if p.requires_grad]  # one group as before
         self.optimizer = torch.optim.Adam(groups, lr=cfg.lr)

@@ -6,6 +6,7 @@ import torch
 from imavatar.methods import SURFACE_BASELINES as BASELINES
 from imavatar.eval.evaluate import evaluate
 from imavatar.extract.avatar_mesh import AvatarGeometry, bake_mesh, canonical_mesh, posed_trimesh
+from imavatar.render.config import TracerConfig
 from imavatar.render.rays import Rays
 from imavatar.render.renderer import Renderer
 from imavatar.train.config import TrainConfig
@@ -19,8 +20,8 @@ FLAME_VIA_TRAINER = {"cnet", "fwdskin", "bmorph"}
 
 
 def tiny(method: str, **kw) -> TrainConfig:
-    base = dict(method=method, resolution=32, rays=128, val_every=1000, ckpt_every=1000, mesh_refresh_every=10,
-                mesh_resolution=24, eikonal_points=32, lr=1e-3,
+    base = dict(method=method, resolution=32, rays=128, val_every=1000, ckpt_every=1000,
+                tracing=TracerConfig(mesh_refresh_every=10, mesh_resolution=24), eikonal_points=32, lr=1e-3,
                 init="sphere")  # the template start has its own tests (tests/train/test_template_init.py)
     if method not in FLAME_VIA_TRAINER:
         base["flame_weight"] = 0.0

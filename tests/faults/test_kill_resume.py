@@ -10,14 +10,15 @@ import time
 import pytest
 import torch
 
+from imavatar.render.config import TracerConfig
 from imavatar.train.checkpoint import load_checkpoint
 from imavatar.train.config import TrainConfig
 from imavatar.train.trainer import Trainer
 
 pytestmark = [pytest.mark.gl, pytest.mark.slow]
 
-FLAGS = dict(resolution=32, rays=128, ckpt_every=1, val_every=1000, mesh_refresh_every=4, mesh_resolution=32,
-             eikonal_points=32, lr=1e-3, init="sphere")
+TRACING = dict(mesh_refresh_every=4, mesh_resolution=32)
+FLAGS = dict(resolution=32, rays=128, ckpt_every=1, val_every=1000, eikonal_points=32, lr=1e-3, init="sphere")
 ITERS = 40
 
 
@@ -26,7 +27,7 @@ def _cli(data, run, resume: bool) -> list:
            "--device", "cpu", "--quiet"]
     if resume:
         return cmd + ["--resume"]
-    for key, value in FLAGS.items():
+    for key, value in {**FLAGS, **TRACING}.items():
         cmd += ["--" + key.replace("_", "-"), str(value)]
     return cmd
 
@@ -64,7 +65,8 @@ def test_kill_9_then_resume_matches_uninterrupted(tiny_dataset, tmp_path):
     threads = torch.get_num_threads()
     torch.set_num_threads(1)  # the same reduction order as the single-threaded subprocesses
     try:
-        straight = Trainer(tiny_dataset, tmp_path / "straight", TrainConfig(**FLAGS), progress=False)
+        straight = Trainer(tiny_dataset, tmp_path / "straight", TrainConfig(**FLAGS, tracing=TracerConfig(**TRACING)),
+                           progress=False)
         straight.run(iters=ITERS)
     finally:
         torch.set_num_threads(threads)

@@ -5,14 +5,15 @@ import pytest
 import torch
 import torch.multiprocessing as mp
 
+from imavatar.render.config import TracerConfig
 from imavatar.train.checkpoint import load_checkpoint
 from imavatar.train.config import TrainConfig
 from imavatar.train.trainer import Trainer
 
 pytestmark = [pytest.mark.gl, pytest.mark.slow]
 
-FLAGS = dict(resolution=32, rays=128, ckpt_every=100, val_every=1000, mesh_refresh_every=4, mesh_resolution=32,
-             eikonal_points=32, lr=1e-3, init="sphere")
+FLAGS = dict(resolution=32, rays=128, ckpt_every=100, val_every=1000, eikonal_points=32, lr=1e-3, init="sphere",
+             tracing=TracerConfig(mesh_refresh_every=4, mesh_resolution=32))
 STEPS = 3
 
 

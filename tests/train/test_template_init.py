@@ -117,6 +117,17 @@ def test_checkpoints_without_the_new_options_keep_their_old_behaviour():
     assert TrainConfig.from_dict(TrainConfig().to_dict()) == TrainConfig()
 
 
+def test_flat_configs_map_to_the_nested_tracer_settings():
+    from imavatar.render.config import TracerConfig
+
+    flat = {k: v for k, v in TrainConfig().to_dict().items() if k != "tracing"}
+    flat.update(mesh_refresh_every=7, mesh_resolution=48)  # the keys checkpoints held before `tracing`
+    cfg = TrainConfig.from_dict(flat)
+    assert cfg.tracing == TracerConfig(mesh_refresh_every=7, mesh_resolution=48) and cfg.tracer == "fast"
+    del flat["mesh_refresh_every"], flat["mesh_resolution"]
+    assert TrainConfig.from_dict(flat).tracing == TracerConfig(mesh_refresh_every=100)  # training's own default
+
+
 def test_bad_init_is_one_clear_line():
     from imavatar.errors import ImavatarError
 

@@ -7,6 +7,7 @@ import torch
 import trimesh
 
 from imavatar.errors import ImavatarError
+from imavatar.render.config import TracerConfig
 from imavatar.train.config import TrainConfig
 from imavatar.train.model_io import load_trained_avatar
 from imavatar.train.trainer import Trainer
@@ -18,8 +19,9 @@ pytestmark = pytest.mark.gl
 
 def tiny_config(**kw) -> TrainConfig:
     # the loop's own tests start from the sphere without warm-up or distance term (test_template_init.py has those)
-    base = dict(resolution=32, rays=192, val_every=1000, ckpt_every=5, mesh_refresh_every=10,
-                mesh_resolution=40, eikonal_points=64, lr=1e-3, init="sphere", lr_warmup=0, flame_distance_weight=0.0)
+    base = dict(resolution=32, rays=192, val_every=1000, ckpt_every=5,
+                tracing=TracerConfig(mesh_refresh_every=10, mesh_resolution=40), eikonal_points=64, lr=1e-3,
+                init="sphere", lr_warmup=0, flame_distance_weight=0.0)
     base.update(kw)
     return TrainConfig(**base)
 
