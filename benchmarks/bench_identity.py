@@ -1,6 +1,7 @@
 """The built-in identity space: registration quality, cost, and identity fitting on videos.
 
-    python benchmarks/bench_identity.py [--subject 1000] [--frames 40] [--skip-registration]
+    python benchmarks/bench_identity.py [--subjects 1000 1001 1002] [--frames 40] [--skip-registration]
+                                        [--keypoints builtin ibug] [--priors 0.03] [--cache DIR] [--skip-astronaut]
 
 1. registration quality over every subject the space is built from: distance of the registered
    skin vertices to the subject's own sdf, smallest triangle angle, flipped faces;
@@ -8,7 +9,10 @@
 3. an unseen subject (builtin:K, K >= 1000) rendered (no detail) to an mp4 and run through
    `imavatar preprocess` with the built-in space (shape fitted) and with builtin:0 (no identity,
    the behaviour before the space): landmark RMS and the neutral template's distance to the true
-   subject (registered to the same topology);
+   subject (registered to the same topology), for each keypoint convention (`--keypoints`:
+   'builtin', the face mesh calibrated to the built-in head, preprocess's default for it; 'ibug',
+   the plain vertex mapping used before the calibration) and shape prior (`--priors`);
+   subjects 1..200 are the space's training range (for tuning the prior), K >= 1000 unseen;
 4. the astronaut clip of the tests: fit error with and without identity.
 Needs mediapipe (scripts/setup_preprocess.sh). Prints one JSON object.
 """
@@ -58,16 +62,16 @@ def space_cost(cache_dir: Path) -> dict:
             "explained": float(space.explained.sum()), "explained_first_10": space.explained[:10].round(4).tolist()}
 
 
-def run_preprocess(video: Path, out: Path, subject: str) -> dict:
+def run_preprocess(video: Path, out: Path, subject: str, keypoints: str = "auto", prior: float | None = None) -> dict:
     from imavatar.morphable.builtin.shape_space import FIT_PRIOR, builtin_shape_space
     from imavatar.morphable.subject import SPACE_SUBJECT, resolve_subject
     from imavatar.preprocess.pipeline import PreprocessConfig, preprocess
 
-    shape_dirs, cfg = None, PreprocessConfig()
+    shape_dirs, cfg = None, PreprocessConfig(keypoints=keypoints)
     if subject == SPACE_SUBJECT:  # as `imavatar preprocess` does by default
         space = builtin_shape_space()
         spec, shape_dirs = space.head, space.shape_dirs
-        cfg.tracking.shape_prior = FIT_PRIOR
+        cfg.tracking.shape_prior = FIT_PRIOR if prior is None else prior
     else:
         spec = resolve_subject(subject)
     s = preprocess(video, out, spec, cfg, overwrite=True, progress=False, subject=subject, shape_dirs=shape_dirs)
@@ -89,7 +93,7 @@ def template_error(subject: str, shape_params, truth: np.ndarray) -> dict:
             "scaled_mean_mm": 1e3 * float(d_scaled.mean()), "scale": s}
 
 
-def unseen_subject(k: int, frames: int, tmp: Path) -> dict:
+def unseen_subject(k: int, frames: int, tmp: Path, conventions=("builtin",), priors=(None,)) -> dict:
     from imavatar.data.format import read_sequence
     from imavatar.data.synth import SynthConfig, generate
     from imavatar.morphable.builtin import build_builtin_head
@@ -103,27 +107,34 @@ def unseen_subject(k: int, frames: int, tmp: Path) -> dict:
     write_video(video, [np.array(Image.open(seq.image_path(i)).convert("RGB")) for i in range(len(seq))])
     truth = registered_head(k).v_template.astype(np.float64)
     out = {}
-    for name, subject in (("with_shape", "builtin:space"), ("without_shape", "builtin:0")):
-        r = run_preprocess(video, tmp / name, subject)
-        r["vertex_error"] = template_error(subject, r.pop("shape_params"), truth)
-        out[name] = r
+    for conv in conventions:
+        runs = [(f"with_shape_prior{p:g}" if len(priors) > 1 else "with_shape", "builtin:space", p) for p in priors]
+        for name, subject, prior in runs + [("without_shape", "builtin:0", None)]:
+            r = run_preprocess(video, tmp / name, subject, conv, prior)
+            r["vertex_error"] = template_error(subject, r.pop("shape_params"), truth)
+            out[f"{conv}/{name}"] = r
     return out
 
 
-def astronaut(tmp: Path) -> dict:
+def astronaut(tmp: Path, conventions=("builtin",)) -> dict:
     from preprocess_helpers import astronaut_frames, write_video
 
     video = tmp / "astronaut.mp4"
     write_video(video, astronaut_frames(8))
-    return {name: {k: v for k, v in run_preprocess(video, tmp / f"astro_{name}", subject).items() if k != "shape_params"}
-            for name, subject in (("with_shape", "builtin:space"), ("without_shape", "builtin:0"))}
+    return {f"{conv}/{name}": {k: v for k, v in run_preprocess(video, tmp / f"astro_{name}", subject, conv).items()
+                               if k != "shape_params"}
+            for conv in conventions for name, subject in (("with_shape", "builtin:space"), ("without_shape", "builtin:0"))}
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--subject", type=int, default=1000, help="unseen subject K (>= 1000)")
+    ap.add_argument("--subjects", type=int, nargs="+", default=[1000, 1001, 1002],
+                    help="built-in subjects K to render (K >= 1000 unseen; 1..200 the space's training range)")
     ap.add_argument("--frames", type=int, default=40)
+    ap.add_argument("--keypoints", nargs="+", default=["builtin", "ibug"], choices=["builtin", "ibug"])
+    ap.add_argument("--priors", type=float, nargs="+", default=None, help="shape prior weights (default FIT_PRIOR)")
     ap.add_argument("--skip-registration", action="store_true")
+    ap.add_argument("--skip-astronaut", action="store_true")
     ap.add_argument("--cache", default=None, help="cache folder (default: a fresh temporary one, so the build is cold)")
     args = ap.parse_args()
     from imavatar.morphable.builtin.shape_space import BUILD_SUBJECTS
@@ -134,8 +145,11 @@ def main() -> None:
         result["space"] = space_cost(Path(args.cache) if args.cache else tmp / "cache")
         if not args.skip_registration:
             result["registration"] = registration_quality(BUILD_SUBJECTS)
-        result[f"builtin:{args.subject}"] = unseen_subject(args.subject, args.frames, tmp)
-        result["astronaut"] = astronaut(tmp)
+        for k in args.subjects:
+            result[f"builtin:{k}"] = unseen_subject(k, args.frames, tmp, args.keypoints, args.priors or [None])
+            print(json.dumps({f"builtin:{k}": result[f"builtin:{k}"]}), file=sys.stderr, flush=True)
+        if not args.skip_astronaut:
+            result["astronaut"] = astronaut(tmp, args.keypoints)
     print(json.dumps(result, indent=1))
 
 

@@ -23,7 +23,7 @@ import numpy as np
 from ..errors import ImavatarError
 from .crop import crop_image, face_box, points_from_crop, points_to_crop, smooth_boxes
 from .detect import run_detection
-from .landmarks import mediapipe_to_ibug
+from .landmarks import mediapipe_keypoints, mediapipe_to_ibug
 from .tiles import most_central_hit, search_frames, tile_levels
 
 
@@ -50,6 +50,8 @@ class FaceTrack:
     crop_found: np.ndarray  # [N] bool
     mask: np.ndarray  # [N, R, R] uint8 person probability x 255 on the crop
     resolution: int  # R
+    first_mesh: np.ndarray | None = None  # [N, 478, 2] float32 the face mesh behind `first` (source pixels)
+    crop_mesh: np.ndarray | None = None  # [N, 478, 2] float32 the face mesh behind `crop` (crop pixels)
 
     @property
     def found(self) -> np.ndarray:
@@ -60,16 +62,24 @@ class FaceTrack:
         """First-pass keypoints mapped into pixels of the res x res crop [N, 70, 2]."""
         return np.stack([points_to_crop(p, b, res) for p, b in zip(self.first, self.boxes)])
 
-    def keypoints(self, res: int) -> np.ndarray:
+    def keypoints(self, res: int, convention: str = "ibug") -> np.ndarray:
         """[N, 70, 2] keypoints in pixels of the res x res crop: the second pass where it found
-        the face, else the first pass's."""
-        second = self.crop * (res / self.resolution)
-        return np.where(self.crop_found[:, None, None], second, self.first_in_crop(res))
+        the face, else the first pass's; `convention` (landmarks.CONVENTIONS) says which 68 points
+        the face mesh is mapped to ('ibug': the stored `first`/`crop`)."""
+        if convention == "ibug":
+            second = self.crop * (res / self.resolution)
+            return np.where(self.crop_found[:, None, None], second, self.first_in_crop(res))
+        if self.first_mesh is None or self.crop_mesh is None:
+            raise ImavatarError(f"keypoints: this FaceTrack keeps no face-mesh points to map to '{convention}'")
+        second = self.crop_mesh.astype(np.float64) * (res / self.resolution)
+        first = np.stack([points_to_crop(p, b, res) for p, b in zip(self.first_mesh, self.boxes)])
+        mesh = np.where(self.crop_found[:, None, None], second, first)
+        return mediapipe_keypoints(mesh, convention)
 
 
 def tile_search(frames: list[np.ndarray], python: str, cfg: DetectConfig,
                 progress: bool = True) -> list[np.ndarray | None]:
-    """Keypoints [70, 2] in source pixels of each frame's face, found tile by tile
+    """Face-mesh points [478, 2] in source pixels of each frame's face, found tile by tile
     (coarse to fine, a level only for the frames still without a face), or None."""
     H, W = frames[0].shape[:2]
     R = cfg.tile_resolution
@@ -83,11 +93,11 @@ def tile_search(frames: list[np.ndarray], python: str, cfg: DetectConfig,
             tiles = [crop_image(frames[i], b, R) for i in chunk for b in boxes]
             det = run_detection(tiles, python, static=True, progress=progress, masks=False,
                                 desc=f"searching small faces ({T} tiles per frame)")
-            pts = mediapipe_to_ibug(det.landmarks[..., :2]).reshape(len(chunk), T, -1, 2)
+            mesh = det.landmarks[..., :2].reshape(len(chunk), T, -1, 2)
             found = det.found.reshape(len(chunk), T)
             for j, i in enumerate(chunk):
-                src = np.stack([points_from_crop(p, b, R) for p, b in zip(pts[j], boxes)])  # [T, 70, 2]
-                best = most_central_hit(src, found[j], boxes)
+                src = np.stack([points_from_crop(p, b, R) for p, b in zip(mesh[j], boxes)])  # [T, 478, 2]
+                best = most_central_hit(mediapipe_to_ibug(src), found[j], boxes)
                 if best is not None:
                     result[i] = src[best]
     return result
@@ -100,28 +110,32 @@ def detect_faces(frames: list[np.ndarray], python: str, cfg: DetectConfig | None
     N = len(frames)
     det = run_detection(frames, python, static=static, progress=progress, masks=False,
                         desc="detecting faces (whole frames)")
-    first = mediapipe_to_ibug(det.landmarks[..., :2]).astype(np.float64)  # [N, 70, 2]
+    first_mesh = det.landmarks[..., :2].astype(np.float64)  # [N, 478, 2]
     found = det.found.copy()
     searched = np.zeros(N, bool)
     keys = search_frames(found, cfg.search_step)
     if len(keys):
         for i, pts in zip(keys, tile_search([frames[i] for i in keys], python, cfg, progress)):
             if pts is not None:
-                first[i], found[i], searched[i] = pts, True, True
+                first_mesh[i], found[i], searched[i] = pts, True, True
+    first = mediapipe_to_ibug(first_mesh)  # [N, 70, 2]
     if not found.any():
         raise ImavatarError(f"{source}: no face detected in any of the {N} frames")
     boxes = crop_boxes(first, found, cfg)
     R = cfg.resolution
-    crop, crop_found, mask = _crop_pass(frames, boxes, python, R, static, progress)
+    crop_mesh, crop_found, mask = _crop_pass(frames, boxes, python, R, static, progress)
+    crop = mediapipe_to_ibug(crop_mesh)
     # boxes interpolated over frames the first pass missed can lag a moving face: when the
     # second pass's own landmarks call for other boxes, crop again once with those
     best = np.where(crop_found[:, None, None], _crops_to_source(crop, boxes, R), first)
     refined = crop_boxes(best, found | crop_found, cfg)
     if box_change(boxes, refined).max() > cfg.refine_tol:
         boxes = refined
-        crop, crop_found, mask = _crop_pass(frames, boxes, python, R, static, progress)
+        crop_mesh, crop_found, mask = _crop_pass(frames, boxes, python, R, static, progress)
+        crop = mediapipe_to_ibug(crop_mesh)
     return FaceTrack(boxes=boxes, first=first, first_found=found, searched=searched, crop=crop,
-                     crop_found=crop_found, mask=mask, resolution=R)
+                     crop_found=crop_found, mask=mask, resolution=R, first_mesh=first_mesh.astype(np.float32),
+                     crop_mesh=crop_mesh.astype(np.float32))
 
 
 def crop_boxes(points: np.ndarray, valid: np.ndarray, cfg: DetectConfig) -> np.ndarray:
@@ -142,7 +156,7 @@ def _crops_to_source(crop: np.ndarray, boxes: np.ndarray, R: int) -> np.ndarray:
 
 
 def _crop_pass(frames, boxes, python: str, R: int, static: bool, progress: bool):
-    """Face mesh and segmentation on the R x R crops -> keypoints [N, 70, 2] crop pixels, found [N], mask [N, R, R]."""
+    """Face mesh and segmentation on the R x R crops -> face-mesh points [N, 478, 2] crop pixels, found [N], mask [N, R, R]."""
     crops = [crop_image(f, b, R, fill=(0, 0, 0)) for f, b in zip(frames, boxes)]
     det = run_detection(crops, python, static=static, progress=progress, masks=True, desc="detecting faces (crops)")
-    return mediapipe_to_ibug(det.landmarks[..., :2]).astype(np.float64), det.found, det.mask
+    return det.landmarks[..., :2].astype(np.float64), det.found, det.mask

@@ -28,6 +28,7 @@ from ..morphable.spec import HeadSpec
 from ..morphable.subject import SPACE_SUBJECT
 from .crop import crop_image
 from .detect import find_mediapipe_python
+from .landmarks import CONVENTIONS, keypoint_convention
 from .masks import clean_mask
 from .overlay import PREVIEW_KINDS, write_previews
 from .passes import DetectConfig, FaceTrack, detect_faces
@@ -50,6 +51,7 @@ class PreprocessConfig:
     preview: str = "png"  # 'png' (grid of a few frames), 'mp4' (every frame) or 'both'
     preview_cells: int = 12
     n_shape_min: int = 100  # shape_params are written with at least this many values (the format's 100)
+    keypoints: str = "auto"  # 'ibug', 'builtin' (calibrated to the built-in head) or 'auto' (by the subject)
     detect: DetectConfig = field(default_factory=DetectConfig)
     tracking: TrackingConfig = field(default_factory=TrackingConfig)
 
@@ -95,8 +97,8 @@ class Crops:
     second_pass: np.ndarray  # [M] bool: keypoints from the detection on the crop (else on the whole frame)
 
 
-def crop_frames(footage: Footage, faces: FaceTrack, keep: np.ndarray, S: int) -> Crops:
-    """S x S crops, masks and keypoints of the kept frames."""
+def crop_frames(footage: Footage, faces: FaceTrack, keep: np.ndarray, S: int, convention: str = "ibug") -> Crops:
+    """S x S crops, masks and keypoints (in `convention`) of the kept frames."""
     idx = np.flatnonzero(keep)
     boxes = faces.boxes[idx]
     images = np.stack([crop_image(footage.frames[i], b, S, fill=(0, 0, 0)) for i, b in zip(idx, boxes)])
@@ -104,7 +106,7 @@ def crop_frames(footage: Footage, faces: FaceTrack, keep: np.ndarray, S: int) ->
     # the segmentation ran on the R x R crop of the same box: resizing it is cropping at S
     resize = (lambda m: m) if R == S else (lambda m: np.array(Image.fromarray(m).resize((S, S), Image.BILINEAR)))  # noqa: E731
     masks = np.stack([clean_mask(resize(faces.mask[i])) for i in idx])
-    kps = faces.keypoints(S)[idx]
+    kps = faces.keypoints(S, convention)[idx]
     return Crops(images, masks, kps.astype(np.float32), boxes, faces.crop_found[idx].copy())
 
 
@@ -162,6 +164,8 @@ def preprocess(source: str | Path, out: str | Path, spec: HeadSpec, cfg: Preproc
         raise ImavatarError(f"--res must be >= 32 pixels, got {cfg.resolution}")
     if cfg.preview not in PREVIEW_KINDS:
         raise ImavatarError(f"--preview: expected one of {', '.join(PREVIEW_KINDS)}, got '{cfg.preview}'")
+    if cfg.keypoints not in ("auto",) + CONVENTIONS:
+        raise ImavatarError(f"keypoints: expected auto or one of {', '.join(CONVENTIONS)}, got '{cfg.keypoints}'")
     t0 = time.perf_counter()
     out = Path(out)
     if out.exists() and not overwrite:
@@ -179,7 +183,8 @@ def preprocess(source: str | Path, out: str | Path, spec: HeadSpec, cfg: Preproc
     prepare_out(out, overwrite)
 
     S = cfg.resolution
-    crops = crop_frames(footage, faces, keep, S)
+    convention = keypoint_convention(subject or spec.name) if cfg.keypoints == "auto" else cfg.keypoints
+    crops = crop_frames(footage, faces, keep, S, convention)
     K = intrinsics_matrix(torch.from_numpy(intrinsics), S).numpy()
     head = MorphableHead(spec).float()
     model = LandmarkModel(head, shape_dirs)
@@ -188,7 +193,7 @@ def preprocess(source: str | Path, out: str | Path, spec: HeadSpec, cfg: Preproc
     note = shape_note(spec, shape_dirs, track)
 
     meta = {"source": str(source), "subject": subject or spec.name, "fps": footage.fps, "resolution": S,
-            "frames_decoded": int(len(keep)), "frames_without_face": dropped.tolist(),
+            "keypoints": convention, "frames_decoded": int(len(keep)), "frames_without_face": dropped.tolist(),
             "global_rotation": "fixed to zero; the neck carries the head rotation",
             "shape": {"fitted": int(len(track.shape)), "note": note}}
     err = track.error_px

@@ -6,7 +6,10 @@ import pytest
 from imavatar.errors import ImavatarError
 from imavatar.preprocess.crop import (crop_image, face_box, gaussian_weights, points_from_crop, points_to_crop,
                                      smooth_boxes)
-from imavatar.preprocess.landmarks import (IBUG_FROM_MEDIAPIPE, IRIS_CENTRES, landmark_weights, mediapipe_to_ibug)
+from imavatar.preprocess.landmarks import (BUILTIN_TABLE, IBUG_FROM_MEDIAPIPE, IRIS_CENTRES, builtin_table,
+                                          keypoint_convention, landmark_weights, mediapipe_keypoints,
+                                          mediapipe_to_builtin, mediapipe_to_ibug)
+from imavatar.preprocess.passes import FaceTrack
 from imavatar.preprocess.masks import clean_mask
 from imavatar.preprocess.pipeline import split_by_time
 from imavatar.preprocess.tiles import most_central_hit, search_frames, tile_levels
@@ -29,6 +32,70 @@ def test_mediapipe_to_ibug_picks_the_rows():
     assert mediapipe_to_ibug(pts[..., :2], irises=False).shape == (2, 68, 2)
     with pytest.raises(ImavatarError, match="478"):
         mediapipe_to_ibug(np.zeros((468, 2)))
+
+
+def test_builtin_table_loads_as_plain_arrays_and_ships():
+    index, weight = builtin_table()
+    n = index.shape[1]
+    assert index.shape == weight.shape == (68, n) and 1 <= n <= 64
+    assert index.min() >= 0 and index.max() < 468  # mesh vertices, not the irises
+    np.testing.assert_allclose(weight.sum(1), 1, atol=1e-5)  # affine: invariant to where the face is
+    np.testing.assert_array_equal(index[:, 0], IBUG_FROM_MEDIAPIPE)  # each point starts from its iBUG vertex
+    assert all(len(set(r)) == n for r in index.tolist())
+    with np.load(BUILTIN_TABLE, allow_pickle=False) as z:  # no pickled objects
+        subjects = z["subjects"]
+        assert z["index"].shape == (68, n)
+    assert subjects.min() >= 1 and subjects.max() <= 200  # the space's training range, never an unseen subject
+    from pathlib import Path
+
+    pyproject = (Path(__file__).resolve().parents[2] / "pyproject.toml").read_text()
+    assert f'"imavatar.preprocess" = ["{BUILTIN_TABLE.name}"]' in pyproject  # installed with the package
+
+
+def test_mediapipe_to_builtin_is_what_the_table_says():
+    rng = np.random.default_rng(0)
+    pts = rng.normal(size=(3, 478, 2)) * 50 + 128
+    index, weight = builtin_table()
+    out = mediapipe_to_builtin(pts)
+    assert out.shape == (3, 70, 2) and out.dtype == np.float64
+    for i in (0, 8, 19, 30, 45, 57, 66):
+        np.testing.assert_allclose(out[:, i], (weight[i][None, :, None] * pts[:, index[i]]).sum(1))
+    np.testing.assert_array_equal(out[:, 68:], pts[:, IRIS_CENTRES])
+    # a similarity transform of the face mesh moves the keypoints alike
+    a = 0.3
+    R = np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]])
+    moved = mediapipe_to_builtin(1.7 * pts @ R.T + np.array([12.0, -5.0]))
+    np.testing.assert_allclose(moved, 1.7 * out @ R.T + np.array([12.0, -5.0]), atol=1e-8)
+    assert mediapipe_keypoints(pts[0], "builtin", irises=False).shape == (68, 2)
+    np.testing.assert_array_equal(mediapipe_keypoints(pts, "ibug"), mediapipe_to_ibug(pts))
+    with pytest.raises(ImavatarError, match="convention"):
+        mediapipe_keypoints(pts, "flame")
+    with pytest.raises(ImavatarError, match="478"):
+        mediapipe_to_builtin(np.zeros((468, 2)))
+
+
+def test_keypoint_convention_by_subject():
+    assert keypoint_convention("builtin:space") == keypoint_convention("builtin:1000") == "builtin"
+    assert keypoint_convention("flame:/models/generic_model.pkl") == keypoint_convention("generic_model") == "ibug"
+
+
+def test_face_track_keypoints_in_either_convention():
+    rng = np.random.default_rng(1)
+    N, R = 3, 256
+    first_mesh = rng.uniform(100, 300, (N, 478, 2))
+    crop_mesh = rng.uniform(0, R, (N, 478, 2))
+    boxes = np.array([[200.0, 200.0, 400.0]] * N)
+    track = FaceTrack(boxes=boxes, first=mediapipe_to_ibug(first_mesh), first_found=np.ones(N, bool),
+                      searched=np.zeros(N, bool), crop=mediapipe_to_ibug(crop_mesh),
+                      crop_found=np.array([True, False, True]), mask=np.zeros((N, R, R), np.uint8), resolution=R,
+                      first_mesh=first_mesh.astype(np.float32), crop_mesh=crop_mesh.astype(np.float32))
+    ours = track.keypoints(128, "builtin")
+    np.testing.assert_allclose(ours[0], mediapipe_to_builtin(crop_mesh[0].astype(np.float32) * 0.5), atol=1e-4)
+    np.testing.assert_allclose(ours[1], mediapipe_to_builtin(points_to_crop(first_mesh[1].astype(np.float32),
+                                                                            boxes[1], 128)), atol=1e-4)
+    ibug = track.keypoints(128)
+    np.testing.assert_allclose(ibug[0], mediapipe_to_ibug(crop_mesh[0]) * 0.5)
+    np.testing.assert_allclose(ibug[1], points_to_crop(mediapipe_to_ibug(first_mesh[1]), boxes[1], 128))
 
 
 def test_landmark_weights():

@@ -9,7 +9,7 @@ from PIL import Image
 
 from imavatar.errors import ImavatarError
 from imavatar.preprocess import detect
-from imavatar.preprocess.landmarks import mediapipe_to_ibug
+from imavatar.preprocess.landmarks import mediapipe_to_builtin, mediapipe_to_ibug
 from imavatar.preprocess.pipeline import preprocess
 from imavatar.preprocess.video import read_footage
 from preprocess_helpers import MEDIAPIPE, astronaut_frames, needs_mediapipe, write_video
@@ -128,6 +128,24 @@ def test_mapping_agrees_with_the_heads_own_landmarks(synthetic):
 
 @pytest.mark.gl
 @needs_mediapipe
+def test_calibrated_mapping_follows_the_builtin_heads_convention(synthetic):
+    """The calibrated table (fitted on other subjects, 1..200) moves the jaw line and brows onto the
+    built-in head's landmarks: builtin:0's own embedding is the identity space's."""
+    _, seq = synthetic
+    frames = [np.array(Image.open(seq.image_path(i)).convert("RGB").resize((256, 256), Image.BILINEAR))
+              for i in range(len(seq))]
+    det = detect.run_detection(frames, MEDIAPIPE, static=True, progress=False)
+    assert det.found.all()
+    gt = np.stack([(f.flame_keypoints[:68] + 1) / 2 * 256 for f in seq.frames])
+    size = np.ptp(gt, 1).max(1)[:, None]
+    e_ibug = np.linalg.norm(mediapipe_to_ibug(det.landmarks[..., :2], irises=False) - gt, axis=-1) / size
+    e_ours = np.linalg.norm(mediapipe_to_builtin(det.landmarks[..., :2], irises=False) - gt, axis=-1) / size
+    assert e_ours.mean() < 0.5 * e_ibug.mean()
+    assert e_ours[:, :17].mean() < 0.4 * e_ibug[:, :17].mean() and e_ours[:, 17:27].mean() < 0.4 * e_ibug[:, 17:27].mean()
+
+
+@pytest.mark.gl
+@needs_mediapipe
 def test_whole_command_on_a_short_video(tmp_path, synthetic, capsys):
     import imageio.v2 as imageio
 
@@ -159,6 +177,7 @@ def test_whole_command_on_a_short_video(tmp_path, synthetic, capsys):
     assert len(train.shape_params) == 100 and np.abs(train.shape_params[7:]).max() == 0
     assert np.abs(train.shape_params[:7]).max() > 0.05
     assert train.extra["preprocess"]["subject"] == "builtin:space"
+    assert train.extra["preprocess"]["keypoints"] == "builtin"  # the face mesh mapped to the built-in head's convention
     assert (out / "preview.png").is_file()
     reader = imageio.get_reader(out / "preview.mp4", format="FFMPEG")
     try:

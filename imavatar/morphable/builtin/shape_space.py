@@ -30,11 +30,12 @@ from .registration import registered_surface
 
 BUILD_SUBJECTS = range(1, 201)  # the people the space is made of
 N_COMPONENTS = 30
-# prior weight on sum beta^2 when preprocess fits the space to detected landmarks: the face mesh's
-# 68 points follow another convention than the head's embedding (5.9 px RMS on a render of a
-# built-in subject with the right identity), and with FLAME's 1e-3 the shape soaks that up
-# (unseen builtin:1000: 2.9 px but 6.5 mm from the truth, the mean head being 2.9 mm away)
-FIT_PRIOR = 3e-2
+# prior weight on sum beta^2 when preprocess fits the space to detected landmarks (mapped to the
+# head's convention by preprocess/builtin_landmarks.npz). Chosen on training-range subjects 3, 101
+# and 199 (not used by that calibration), mean template error 1e-3: 2.87, 3e-3: 2.72, 1e-2: 2.70,
+# 3e-2: 2.76, 1e-1: 2.82 mm (no shape: 2.86 mm); the face mesh's remaining per-subject error
+# (1.8 px RMS against 3.5 px of identity) keeps a weak prior from paying off
+FIT_PRIOR = 1e-2
 GENERATOR_VERSION = 1  # with a hash of this package's sources: any change to the generator rebuilds the cache
 
 
