@@ -119,7 +119,11 @@ def cpu() -> FieldsConfig:
         # (test normal error 35 vs 42 degrees after 4 minutes, benchmarks/README.md)
         geometry=GeometryConfig(n_layers=4, hidden=128, feature_dim=32, n_freqs=4),
         deformation=DeformationConfig(n_layers=3, hidden=64),
-        texture=TextureConfig(n_layers=3, hidden=128),
+        # 8 frequencies, not 6: pupils, brows and lip edges are a few pixels wide. With the sdf's template
+        # start the geometry features are smooth and no longer carry that detail for the texture (pale
+        # eyes); 1500 steps on the detailed demo subject: training frames 31.7 against 26.0 dB,
+        # test split 27.1 against 24.6 dB
+        texture=TextureConfig(n_layers=3, hidden=128, n_freqs=8),
     )
 
 

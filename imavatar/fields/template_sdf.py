@@ -5,7 +5,9 @@ test normal error right after the fit, against 3.7 for the template itself), and
 photometric loss cannot put it back. Instead the geometry field adds its learned output to
 the template's own signed distance, sampled on a grid over the template's box and blended
 trilinearly: an untrained residual is the template, to grid accuracy, and training learns
-the person's difference from it. Outside the box the distance to the box is added, which
+the person's difference from it (with the deformation field's template prior, an untrained
+avatar scores 7.6 deg on the detailed demo subject's test split at 128^3, 6.8 at 192^3; the
+grid's own normals are 2.9 deg from the template's at 128^3). Outside the box the distance to the box is added, which
 keeps the field continuous and growing away from the head.
 
 Node values are exact near the surface (the signed distance to the tangent plane of the
