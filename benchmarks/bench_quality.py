@@ -151,7 +151,7 @@ def _plot(curves: dict, floor: dict, path: str) -> None:
         if floor[key] is not None:
             axis.axhline(floor[key], ls=":", c="k", label="template only")
         axis.axhline(target, ls="--", c="gray", label="target")
-        axis.set(xlabel="training minutes (2-core CPU, init included)", ylabel=label)
+        axis.set(xlabel="training minutes (init included)", ylabel=label)
     ax[0].set_title("test split (extrapolation)")
     ax[1].legend(fontsize=7)
     fig.tight_layout()
