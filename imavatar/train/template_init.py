@@ -143,8 +143,10 @@ def initialise_from_template(avatar, geometry_steps: int, deformation_steps: int
     with cpu_threads(1 if avatar.device.type == "cpu" else torch.get_num_threads()):
         # a geometry carrying the template's sdf grid is the template already: nothing to fit
         fitted = getattr(avatar.geometry, "prior", None) is None and geometry_steps > 0
+        start = time.perf_counter()
         report = {"geometry": fit_geometry(avatar, surface, geometry_steps, generator, radius=radius) if fitted
-                  else {"seconds": 0.0, "normal_error_deg": normal_error_deg(avatar, surface), "loss": None},
+                  else {"normal_error_deg": normal_error_deg(avatar, surface), "loss": None,
+                        "seconds": time.perf_counter() - start},  # the first evaluation bakes the grid
                   "deformation": None}
         # a field carrying the template prior already deforms as the template does: nothing to distill
         if isinstance(field, DeformationField) and field.prior is None and deformation_steps > 0:
