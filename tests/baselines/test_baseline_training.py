@@ -64,7 +64,7 @@ def test_supervised_baselines_expose_their_flame_terms_with_gradients(method, ti
         loss = flame_loss(fields, gt, valid, valid.shape[0], 1000.0, 1000.0, 0.1)
     loss.backward()
     grads = [p.grad for p in trainer.avatar.deformer.parameters() if p.grad is not None]
-    assert float(loss) > 0 and grads and any(g.abs().sum() > 0 for g in grads)
+    assert float(loss.detach()) > 0 and grads and any(g.abs().sum() > 0 for g in grads)
 
 
 @pytest.mark.parametrize("method", ["cnet", "fwdskin"])
