@@ -15,6 +15,13 @@ import torch
 from torch import Tensor, nn
 
 CORNERS = torch.tensor([[i, j, k] for i in (0, 1) for j in (0, 1) for k in (0, 1)])  # [8, 3]
+PAD = 0.1  # a template's grid box is its bounds grown by this fraction of their size
+
+
+def template_box(vertices: np.ndarray, pad: float = PAD) -> tuple[np.ndarray, np.ndarray]:
+    """vertices: [V, 3] -> box corners lo, hi [3], the vertices' bounds grown by pad times their size."""
+    size = vertices.max(0) - vertices.min(0)
+    return vertices.min(0) - pad * size, vertices.max(0) + pad * size
 
 
 def grid_nearest_vertex(verts: np.ndarray, lo: np.ndarray, hi: np.ndarray, resolution: int) -> np.ndarray:
@@ -42,11 +49,10 @@ def trilinear_corners(x: Tensor, lo: Tensor, hi: Tensor, resolution: int) -> tup
 class TemplatePrior(nn.Module):
     """bases: [V, 86, 3] E then P of the template, weights: [V, 5], verts: [V, 3] canonical vertices."""
 
-    def __init__(self, bases: Tensor, weights: Tensor, verts: Tensor, resolution: int = 64, pad: float = 0.1):
+    def __init__(self, bases: Tensor, weights: Tensor, verts: Tensor, resolution: int = 64, pad: float = PAD):
         super().__init__()
         v = verts.detach().cpu().double().numpy()
-        size = v.max(0) - v.min(0)
-        lo, hi = v.min(0) - pad * size, v.max(0) + pad * size
+        lo, hi = template_box(v, pad)
         self.resolution = int(resolution)
         nearest = grid_nearest_vertex(v, lo, hi, self.resolution).reshape(-1)
         # derived from the head at construction, so not part of the state dict (checkpoints hold the head)

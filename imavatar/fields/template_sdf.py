@@ -24,16 +24,9 @@ import torch
 from torch import Tensor, nn
 
 from ..morphable.template_surface import TemplateSurface
-from .template_prior import trilinear_corners
+from .template_prior import template_box, trilinear_corners
 
 BAND_CELLS = 3.0  # nodes within this many cells (plus an edge length) of the surface get exact values
-PAD = 0.1  # the box is the template's bounds grown by this fraction of their size
-
-
-def template_box(vertices: np.ndarray, pad: float = PAD) -> tuple[np.ndarray, np.ndarray]:
-    """vertices: [V, 3] -> box corners lo, hi [3], the vertices' bounds grown by pad times their size."""
-    size = vertices.max(0) - vertices.min(0)
-    return vertices.min(0) - pad * size, vertices.max(0) + pad * size
 
 
 def bake_signed_distance(surface: TemplateSurface, lo: np.ndarray, hi: np.ndarray, resolution: int) -> Tensor:

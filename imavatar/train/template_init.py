@@ -142,7 +142,7 @@ def initialise_from_template(avatar, geometry_steps: int, deformation_steps: int
     field = getattr(avatar.deformer, "field", None)
     with cpu_threads(1 if avatar.device.type == "cpu" else torch.get_num_threads()):
         # a geometry carrying the template's sdf grid is the template already: nothing to fit
-        fitted = getattr(avatar.geometry, "prior", None) is None and geometry_steps > 0
+        fitted = getattr(avatar.geometry, "prior", None) is None
         start = time.perf_counter()
         report = {"geometry": fit_geometry(avatar, surface, geometry_steps, generator, radius=radius) if fitted
                   else {"normal_error_deg": normal_error_deg(avatar, surface), "loss": None,

@@ -7,7 +7,8 @@ import trimesh
 
 from imavatar.fields.geometry import GeometryField
 from imavatar.fields.presets import GeometryConfig
-from imavatar.fields.template_sdf import TemplateSDF, bake_signed_distance, template_box
+from imavatar.fields.template_prior import template_box
+from imavatar.fields.template_sdf import TemplateSDF, bake_signed_distance
 from imavatar.morphable.head import MorphableHead
 from imavatar.morphable.subject import resolve_subject
 from imavatar.morphable.template_surface import TemplateSurface
