@@ -6,9 +6,9 @@ photometric loss cannot put it back. Instead the geometry field adds its learned
 the template's own signed distance, sampled on a grid over the template's box and blended
 trilinearly: an untrained residual is the template, to grid accuracy, and training learns
 the person's difference from it (with the deformation field's template prior, an untrained
-avatar scores 7.6 deg on the detailed demo subject's test split at 128^3, 6.8 at 192^3; the
-grid's own normals are 2.9 deg from the template's at 128^3). Outside the box the distance to the box is added, which
-keeps the field continuous and growing away from the head.
+avatar scores 5.9 deg on the detailed demo subject's test split at 128^3, the template itself
+3.7; the grid's own normals are 2.9 deg from the template's face normals). Outside the box the
+distance to the box is added, which keeps the field continuous and growing away from the head.
 
 Node values are exact near the surface (the signed distance to the tangent plane of the
 nearest of 200k surface samples, which is the surface's distance within the sample spacing)
@@ -23,7 +23,7 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
-from ..morphable.template_surface import TemplateSurface
+from ..morphable.template_surface import TemplateSurface, face_frames
 from .template_prior import template_box, trilinear_corners
 
 BAND_CELLS = 3.0  # nodes within this many cells (plus an edge length) of the surface get exact values
@@ -42,11 +42,44 @@ def bake_signed_distance(surface: TemplateSurface, lo: np.ndarray, hi: np.ndarra
     return d.float().reshape(resolution, resolution, resolution)
 
 
+def mesh_components(faces: np.ndarray) -> list[np.ndarray]:
+    """faces: [F, 3] -> the face indices of each connected component (largest first)."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    n = int(faces.max()) + 1
+    edges = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]]])
+    graph = coo_matrix((np.ones(len(edges)), (edges[:, 0], edges[:, 1])), shape=(n, n))
+    _, label = connected_components(graph, directed=False)
+    face_label = label[faces[:, 0]]
+    parts = [np.flatnonzero(face_label == k) for k in np.unique(face_label)]
+    return sorted(parts, key=len, reverse=True)
+
+
+def bake_union(vertices: Tensor, faces: Tensor, lo: np.ndarray, hi: np.ndarray, resolution: int,
+               n_dense: int = 200_000) -> Tensor:
+    """Signed distance of a union of closed parts (vertices [V, 3], faces [F, 3]) on the grid -> [R, R, R].
+
+    A template's parts pierce each other (the built-in head's eyeballs stand out of its skin), so
+    the grid is the minimum of each part's own signed distance: one distance to the nearest sample
+    of all parts would call the skin's inside next to an eyeball outside, a thin shell around the
+    eyes that the tracer hits and marching cubes meshes. Dense samples are shared by area."""
+    parts = []
+    for idx in mesh_components(faces.cpu().numpy()):
+        used, local = torch.unique(faces[idx], return_inverse=True)  # the part's own vertices
+        parts.append((vertices[used], local, float(face_frames(vertices, faces[idx])[1].sum())))
+    total = sum(area for _, _, area in parts)
+    grids = [bake_signed_distance(TemplateSurface(v, f, max(10_000, int(n_dense * area / total))), lo, hi, resolution)
+             for v, f, area in parts]
+    return torch.stack(grids).amin(0)
+
+
 def bake_head(head, resolution: int) -> tuple[Tensor, Tensor, Tensor]:
     """The head's canonical template -> grid [R, R, R], lo [3], hi [3] (a few seconds at 128^3)."""
-    surface = TemplateSurface.from_head(head)
-    lo, hi = template_box(surface.vertices.double().cpu().numpy())
-    return bake_signed_distance(surface, lo, hi, resolution), torch.from_numpy(lo), torch.from_numpy(hi)
+    with torch.no_grad():
+        verts = head.canonical_mesh()
+    lo, hi = template_box(verts.double().cpu().numpy())
+    return bake_union(verts, head.faces, lo, hi, resolution), torch.from_numpy(lo), torch.from_numpy(hi)
 
 
 class TemplateSDF(nn.Module):

@@ -1,6 +1,7 @@
 """The template's signed distance as a grid: the start of the canonical sdf."""
 from __future__ import annotations
 
+import numpy as np
 import pytest
 import torch
 import trimesh
@@ -8,7 +9,7 @@ import trimesh
 from imavatar.fields.geometry import GeometryField
 from imavatar.fields.presets import GeometryConfig
 from imavatar.fields.template_prior import template_box
-from imavatar.fields.template_sdf import TemplateSDF, bake_signed_distance
+from imavatar.fields.template_sdf import TemplateSDF, bake_signed_distance, bake_union, mesh_components
 from imavatar.morphable.head import MorphableHead
 from imavatar.morphable.subject import resolve_subject
 from imavatar.morphable.template_surface import TemplateSurface
@@ -40,6 +41,27 @@ def test_baked_sphere_matches_the_analytic_distance(sphere_sdf):
     assert float((got - exact)[near].abs().max()) < 1e-3
     assert float((got - exact).abs().max()) < 5e-3  # coarse far values (nearest vertex): measured 2.8e-3
     assert (torch.sign(got[exact.abs() > 0.02]) == torch.sign(exact[exact.abs() > 0.02])).all()
+
+
+def test_a_union_of_piercing_parts_is_baked_as_the_minimum_of_their_distances():
+    # a small sphere standing out of a big one, as the head's eyeballs stand out of its skin
+    big = trimesh.creation.icosphere(subdivisions=4, radius=RADIUS)
+    small = trimesh.creation.icosphere(subdivisions=3, radius=0.1)
+    centre = torch.tensor([0.0, 0.0, RADIUS - 0.03])
+    mesh = trimesh.util.concatenate([big, small.apply_translation(centre.numpy())])
+    verts = torch.tensor(mesh.vertices, dtype=torch.float32)
+    lo, hi = template_box(verts.double().numpy())
+    grid = bake_union(verts, torch.tensor(mesh.faces), lo, hi, 48, n_dense=60_000)
+    sdf = TemplateSDF(48, lambda: (grid, torch.from_numpy(lo), torch.from_numpy(hi)))
+    x = centre + (torch.rand(3000, 3, generator=torch.Generator().manual_seed(2)) * 2 - 1) * 0.16
+    exact = torch.minimum(x.norm(dim=-1) - RADIUS, (x - centre).norm(dim=-1) - 0.1)
+    with torch.no_grad():
+        got = sdf(x)
+    clear = exact.abs() > 0.02  # two cells: away from the crease, where trilinear blending rounds it
+    # one nearest-sample distance over both parts gets these signs wrong: inside the big sphere,
+    # next to the small one's surface (a shell around it)
+    assert (torch.sign(got[clear]) == torch.sign(exact[clear])).all()
+    assert float((got - exact)[clear & (exact.abs() < 0.05)].abs().max()) < 5e-3
 
 
 def test_grid_normals_follow_the_surface_and_the_field_grows_outside_the_box(sphere_sdf, sphere):
@@ -79,10 +101,23 @@ def test_the_heads_grid_reproduces_its_canonical_surface():
     head = MorphableHead(resolve_subject("builtin:0"))
     prior = TemplateSDF.from_head(head, resolution=96)
     surface = TemplateSurface.from_head(head, n_dense=20_000)
-    pts, normals, _, _ = surface.sample(3000, torch.Generator().manual_seed(2))
-    x = pts.clone().requires_grad_(True)
+    pts, normals, face, _ = surface.sample(3000, torch.Generator().manual_seed(2))
+    # the union's surface: samples of one part that lie inside another (an eyeball's back inside
+    # the skin, the skin inside an eyeball) are not on it
+    parts = mesh_components(surface.faces.numpy())
+    part_of_face = np.zeros(len(surface.faces), int)
+    hidden = np.zeros(len(pts), bool)
+    for k, idx in enumerate(parts):
+        part_of_face[idx] = k
+    for k, idx in enumerate(parts):
+        used, local = torch.unique(surface.faces[idx], return_inverse=True)
+        own = TemplateSurface(surface.vertices[used], local, n_dense=20_000)  # one closed part: its sign is right
+        inside = (own.tangent_signed_distance(pts) < -1e-4).numpy()
+        hidden |= inside & (part_of_face[face.numpy()] != k)
+    assert 0 < hidden.sum() < 0.1 * len(pts)
+    x = pts[~hidden].clone().requires_grad_(True)
     f = prior(x)
     grad, = torch.autograd.grad(f.sum(), x)
-    angle = torch.rad2deg(torch.acos(torch.nn.functional.cosine_similarity(grad, normals, -1).clamp(-1, 1)))
-    # measured at 96^3: |f| mean 1.9e-4 scaled units, normal error mean 3.6 deg (128^3: 1.1e-4, 2.9 deg)
+    angle = torch.rad2deg(torch.acos(torch.nn.functional.cosine_similarity(grad, normals[~hidden], -1).clamp(-1, 1)))
+    # measured at 96^3 on the union (66 of 3000 samples hidden): |f| mean 2.1e-4 scaled units, normal error 3.4 deg
     assert float(f.detach().abs().mean()) < 3e-4 and float(angle.mean()) < 4.5
