@@ -2,6 +2,7 @@
 
     python benchmarks/bench_identity.py [--subjects 1000 1001 1002] [--frames 40] [--skip-registration]
                                         [--keypoints builtin ibug] [--priors 0.03] [--cache DIR] [--skip-astronaut]
+                                        [--dense [WEIGHT ...]]
 
 1. registration quality over every subject the space is built from: distance of the registered
    skin vertices to the subject's own sdf, smallest triangle angle, flipped faces;
@@ -13,7 +14,10 @@
    'builtin', the face mesh calibrated to the built-in head, preprocess's default for it; 'ibug',
    the plain vertex mapping used before the calibration) and shape prior (`--priors`);
    subjects 1..200 are the space's training range (for tuning the prior), K >= 1000 unseen;
-4. the astronaut clip of the tests: fit error with and without identity.
+   `--dense` adds fits that also use every face-mesh point through the dense correspondence
+   table (preprocess/dense.py), one per dense weight given (default the tracker's), with the shape
+   fitted (rows '.../with_shape_dense...');
+4. the astronaut clip of the tests: fit error with and without identity (and dense, with `--dense`).
 Needs mediapipe (scripts/setup_preprocess.sh). Prints one JSON object.
 """
 from __future__ import annotations
@@ -62,12 +66,16 @@ def space_cost(cache_dir: Path) -> dict:
             "explained": float(space.explained.sum()), "explained_first_10": space.explained[:10].round(4).tolist()}
 
 
-def run_preprocess(video: Path, out: Path, subject: str, keypoints: str = "auto", prior: float | None = None) -> dict:
+def run_preprocess(video: Path, out: Path, subject: str, keypoints: str = "auto", prior: float | None = None,
+                   dense_weight: float | None = None) -> dict:
+    """dense_weight: None fits the 68 (+2) points only, else also the dense points with this weight."""
     from imavatar.morphable.builtin.shape_space import FIT_PRIOR, builtin_shape_space
     from imavatar.morphable.subject import SPACE_SUBJECT, resolve_subject
     from imavatar.preprocess.pipeline import PreprocessConfig, preprocess
 
-    shape_dirs, cfg = None, PreprocessConfig(keypoints=keypoints)
+    shape_dirs, cfg = None, PreprocessConfig(keypoints=keypoints, dense=dense_weight is not None)
+    if dense_weight is not None:
+        cfg.tracking.dense_weight = dense_weight
     if subject == SPACE_SUBJECT:  # as `imavatar preprocess` does by default
         space = builtin_shape_space()
         spec, shape_dirs = space.head, space.shape_dirs
@@ -76,7 +84,8 @@ def run_preprocess(video: Path, out: Path, subject: str, keypoints: str = "auto"
         spec = resolve_subject(subject)
     s = preprocess(video, out, spec, cfg, overwrite=True, progress=False, subject=subject, shape_dirs=shape_dirs)
     return {"fit_error_px": s["fit_error_px"], "fit_error_px_p95": s["fit_error_px_p95"],
-            "shape_params": s["shape_params"], "kept": s["kept"], "frames": s["frames"]}
+            "shape_params": s["shape_params"], "kept": s["kept"], "frames": s["frames"],
+            "dense_points": s["dense_points"], **({"dense_error_px": s["dense_error_px"]} if "dense_error_px" in s else {})}
 
 
 def template_error(subject: str, shape_params, truth: np.ndarray) -> dict:
@@ -93,7 +102,7 @@ def template_error(subject: str, shape_params, truth: np.ndarray) -> dict:
             "scaled_mean_mm": 1e3 * float(d_scaled.mean()), "scale": s}
 
 
-def unseen_subject(k: int, frames: int, tmp: Path, conventions=("builtin",), priors=(None,)) -> dict:
+def unseen_subject(k: int, frames: int, tmp: Path, conventions=("builtin",), priors=(None,), dense=()) -> dict:
     from imavatar.data.format import read_sequence
     from imavatar.data.synth import SynthConfig, generate
     from imavatar.morphable.builtin import build_builtin_head
@@ -108,22 +117,30 @@ def unseen_subject(k: int, frames: int, tmp: Path, conventions=("builtin",), pri
     truth = registered_head(k).v_template.astype(np.float64)
     out = {}
     for conv in conventions:
-        runs = [(f"with_shape_prior{p:g}" if len(priors) > 1 else "with_shape", "builtin:space", p) for p in priors]
-        for name, subject, prior in runs + [("without_shape", "builtin:0", None)]:
-            r = run_preprocess(video, tmp / name, subject, conv, prior)
+        runs = [(f"with_shape_prior{p:g}" if len(priors) > 1 else "with_shape", "builtin:space", p, None) for p in priors]
+        if conv == "builtin":
+            runs += [(f"with_shape_dense{dw:g}" + (f"_prior{p:g}" if len(priors) > 1 else ""), "builtin:space", p, dw)
+                     for dw in dense for p in priors]
+        for name, subject, prior, dw in runs + [("without_shape", "builtin:0", None, None)]:
+            r = run_preprocess(video, tmp / name, subject, conv, prior, dw)
             r["vertex_error"] = template_error(subject, r.pop("shape_params"), truth)
             out[f"{conv}/{name}"] = r
     return out
 
 
-def astronaut(tmp: Path, conventions=("builtin",)) -> dict:
+def astronaut(tmp: Path, conventions=("builtin",), dense=()) -> dict:
     from preprocess_helpers import astronaut_frames, write_video
 
     video = tmp / "astronaut.mp4"
     write_video(video, astronaut_frames(8))
-    return {f"{conv}/{name}": {k: v for k, v in run_preprocess(video, tmp / f"astro_{name}", subject, conv).items()
-                               if k != "shape_params"}
-            for conv in conventions for name, subject in (("with_shape", "builtin:space"), ("without_shape", "builtin:0"))}
+    runs = [("with_shape", "builtin:space", None), ("without_shape", "builtin:0", None)]
+    out = {}
+    for conv in conventions:
+        for name, subject, dw in runs + ([(f"with_shape_dense{dw:g}", "builtin:space", dw) for dw in dense]
+                                         if conv == "builtin" else []):
+            r = run_preprocess(video, tmp / f"astro_{name}", subject, conv, dense_weight=dw)
+            out[f"{conv}/{name}"] = {k: v for k, v in r.items() if k != "shape_params"}
+    return out
 
 
 def main() -> None:
@@ -133,11 +150,16 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=40)
     ap.add_argument("--keypoints", nargs="+", default=["builtin", "ibug"], choices=["builtin", "ibug"])
     ap.add_argument("--priors", type=float, nargs="+", default=None, help="shape prior weights (default FIT_PRIOR)")
+    ap.add_argument("--dense", type=float, nargs="*", default=None,
+                    help="also fit with the dense face-mesh points, one run per weight (none given: the tracker's default)")
     ap.add_argument("--skip-registration", action="store_true")
     ap.add_argument("--skip-astronaut", action="store_true")
     ap.add_argument("--cache", default=None, help="cache folder (default: a fresh temporary one, so the build is cold)")
     args = ap.parse_args()
     from imavatar.morphable.builtin.shape_space import BUILD_SUBJECTS
+    from imavatar.preprocess.tracking import TrackingConfig
+
+    dense = () if args.dense is None else (args.dense or [TrackingConfig().dense_weight])
 
     result = {}
     with tempfile.TemporaryDirectory() as d:
@@ -146,10 +168,10 @@ def main() -> None:
         if not args.skip_registration:
             result["registration"] = registration_quality(BUILD_SUBJECTS)
         for k in args.subjects:
-            result[f"builtin:{k}"] = unseen_subject(k, args.frames, tmp, args.keypoints, args.priors or [None])
+            result[f"builtin:{k}"] = unseen_subject(k, args.frames, tmp, args.keypoints, args.priors or [None], dense)
             print(json.dumps({f"builtin:{k}": result[f"builtin:{k}"]}), file=sys.stderr, flush=True)
         if not args.skip_astronaut:
-            result["astronaut"] = astronaut(tmp, args.keypoints)
+            result["astronaut"] = astronaut(tmp, args.keypoints, dense)
     print(json.dumps(result, indent=1))
 
 

@@ -69,12 +69,15 @@ class FaceTrack:
         if convention == "ibug":
             second = self.crop * (res / self.resolution)
             return np.where(self.crop_found[:, None, None], second, self.first_in_crop(res))
+        return mediapipe_keypoints(self.mesh(res, f"map to '{convention}'"), convention)
+
+    def mesh(self, res: int, purpose: str = "use") -> np.ndarray:
+        """[N, 478, 2] face-mesh points in pixels of the res x res crop, from the same pass as `keypoints`."""
         if self.first_mesh is None or self.crop_mesh is None:
-            raise ImavatarError(f"keypoints: this FaceTrack keeps no face-mesh points to map to '{convention}'")
+            raise ImavatarError(f"keypoints: this FaceTrack keeps no face-mesh points to {purpose}")
         second = self.crop_mesh.astype(np.float64) * (res / self.resolution)
         first = np.stack([points_to_crop(p, b, res) for p, b in zip(self.first_mesh, self.boxes)])
-        mesh = np.where(self.crop_found[:, None, None], second, first)
-        return mediapipe_keypoints(mesh, convention)
+        return np.where(self.crop_found[:, None, None], second, first)
 
 
 def tile_search(frames: list[np.ndarray], python: str, cfg: DetectConfig,

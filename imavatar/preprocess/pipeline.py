@@ -27,6 +27,7 @@ from ..morphable.head import MorphableHead
 from ..morphable.spec import HeadSpec
 from ..morphable.subject import SPACE_SUBJECT
 from .crop import crop_image
+from .dense import dense_table, fits_topology
 from .detect import find_mediapipe_python
 from .landmarks import CONVENTIONS, keypoint_convention
 from .masks import clean_mask
@@ -58,6 +59,9 @@ class PreprocessConfig:
     n_shape_min: int = 100  # shape_params are written with at least this many values (the format's 100)
     # 'ibug', 'builtin' (calibrated to the built-in head) or 'auto' (by the subject)
     keypoints: str = choice("auto", ("auto",) + CONVENTIONS)
+    # fit the shape (and all else) to every face-mesh point too, for heads on the built-in topology
+    # with the 'builtin' keypoints (dense.py); the 68 (+2) keypoints written stay the same
+    dense: bool = False
     detect: DetectConfig = field(default_factory=DetectConfig)
     tracking: TrackingConfig = field(default_factory=TrackingConfig)
 
@@ -99,6 +103,7 @@ class Crops:
     images: np.ndarray  # [M, S, S, 3] uint8
     masks: np.ndarray  # [M, S, S] bool
     keypoints: np.ndarray  # [M, 70, 2] pixels of the crop
+    mesh: np.ndarray  # [M, 478, 2] the face-mesh points behind them, pixels of the crop
     boxes: np.ndarray  # [M, 3] (cx, cy, size) in source pixels
     second_pass: np.ndarray  # [M] bool: keypoints from the detection on the crop (else on the whole frame)
 
@@ -113,7 +118,8 @@ def crop_frames(footage: Footage, faces: FaceTrack, keep: np.ndarray, S: int, co
     resize = (lambda m: m) if R == S else (lambda m: np.array(Image.fromarray(m).resize((S, S), Image.BILINEAR)))  # noqa: E731
     masks = np.stack([clean_mask(resize(faces.mask[i])) for i in idx])
     kps = faces.keypoints(S, convention)[idx]
-    return Crops(images, masks, kps.astype(np.float32), boxes, faces.crop_found[idx].copy())
+    mesh = faces.mesh(S)[idx] if faces.crop_mesh is not None else np.zeros((len(idx), 478, 2))
+    return Crops(images, masks, kps.astype(np.float32), mesh.astype(np.float32), boxes, faces.crop_found[idx].copy())
 
 
 def shape_params_of(track: Track, minimum: int) -> np.ndarray:
@@ -190,13 +196,19 @@ def preprocess(source: str | Path, out: str | Path, spec: HeadSpec, cfg: Preproc
     crops = crop_frames(footage, faces, keep, S, convention)
     K = intrinsics_matrix(torch.from_numpy(intrinsics), S).numpy()
     head = MorphableHead(spec).float()
-    model = LandmarkModel(head, shape_dirs)
-    track = fit_landmarks(model, crops.keypoints, K, S, cfg.tracking, progress=progress)
+    table = dense_table() if cfg.dense and convention == "builtin" else None
+    if table is not None and not fits_topology(table, spec.num_vertices):
+        table = None  # a fixed person builtin:K (K > 0) has its own mesh: the 68 (+2) points only
+    model = LandmarkModel(head, shape_dirs, None if table is None else (table.index, table.weight))
+    track = fit_landmarks(model, crops.keypoints, K, S, cfg.tracking, progress=progress,
+                          dense=None if table is None else table.observe(crops.mesh),
+                          dense_weights=None if table is None else table.reliability())
     shaped = with_shape(spec, shape_dirs[:, :len(track.shape)], track.shape) if shape_dirs is not None else spec
     note = shape_note(spec, shape_dirs, track)
 
     meta = {"source": str(source), "subject": subject or spec.name, "fps": footage.fps, "resolution": S,
-            "keypoints": convention, "frames_decoded": int(len(keep)), "frames_without_face": dropped.tolist(),
+            "keypoints": convention, "dense_points": 0 if table is None else len(table.point),
+            "frames_decoded": int(len(keep)), "frames_without_face": dropped.tolist(),
             "global_rotation": "fixed to zero; the neck carries the head rotation",
             "shape": {"fitted": int(len(track.shape)), "note": note}}
     err = track.error_px
@@ -204,7 +216,10 @@ def preprocess(source: str | Path, out: str | Path, spec: HeadSpec, cfg: Preproc
                "dropped": dropped.tolist(), "splits": {}, "fit_error_px": float(err.mean()),
                "fit_error_px_p95": float(np.percentile(err, 95)), "fit_error_px_max": float(err.max()),
                "second_pass": int(crops.second_pass.sum()), "searched": int(faces.searched[idx].sum()),
-               "shape_params": track.shape.tolist(), "shape_note": note}
+               "shape_params": track.shape.tolist(), "shape_note": note,
+               "dense_points": 0 if table is None else len(table.point)}
+    if track.dense_error_px is not None:
+        summary["dense_error_px"] = float(track.dense_error_px.mean())
     shape_params = shape_params_of(track, cfg.n_shape_min)
     for name, sel in (("train", ~test), ("test", test)):
         pos = np.flatnonzero(sel)

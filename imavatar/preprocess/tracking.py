@@ -42,17 +42,23 @@ class LandmarkModel(nn.Module):
     forward eyeball vertex of the subject's right eye, then the left).
     """
 
-    def __init__(self, head: MorphableHead, shape_dirs: np.ndarray | Tensor | None = None):
-        """shape_dirs: [V, S, 3] identity components in the head spec's units (metres), or None."""
+    def __init__(self, head: MorphableHead, shape_dirs: np.ndarray | Tensor | None = None,
+                 dense: tuple[np.ndarray, np.ndarray] | None = None):
+        """shape_dirs: [V, S, 3] identity components in the head spec's units (metres), or None;
+        dense: (index [D, n] vertex ids, weight [D, n]) extra surface points (dense.DenseTable), or None."""
         super().__init__()
         if not head.spec.has_landmarks:
             raise ImavatarError(head.spec.missing_landmarks("fitting the video (preprocess)"))
         tri = head.faces[head.lmk_faces]  # [68, 3] vertex ids
         iris = self._iris_vertices(head)
-        ids = torch.cat([tri.reshape(-1), iris])
+        d_index, d_weight = self._check_dense(head, dense)
+        ids = torch.cat([tri.reshape(-1), iris, d_index.reshape(-1)])
         uniq, inverse = torch.unique(ids, return_inverse=True)
-        self.register_buffer("tri", inverse[: tri.numel()].reshape(tri.shape))  # [68, 3] local ids
-        self.register_buffer("iris", inverse[tri.numel():])  # [0 or 2]
+        n_tri, n_iris = tri.numel(), len(iris)
+        self.register_buffer("tri", inverse[:n_tri].reshape(tri.shape))  # [68, 3] local ids
+        self.register_buffer("iris", inverse[n_tri:n_tri + n_iris])  # [0 or 2]
+        self.register_buffer("dense_index", inverse[n_tri + n_iris:].reshape(d_index.shape))  # [D, n] local ids
+        self.register_buffer("dense_weight", d_weight)  # [D, n]
         self.register_buffer("bary", head.lmk_bary.clone())  # [68, 3]
         self.register_buffer("v_template", head.v_template[uniq])  # [U, 3]
         self.register_buffer("expr_dirs", head.expr_dirs[uniq])  # [U, 50, 3]
@@ -80,6 +86,20 @@ class LandmarkModel(nn.Module):
         return sd
 
     @staticmethod
+    def _check_dense(head: MorphableHead, dense) -> tuple[Tensor, Tensor]:
+        dtype, dev = head.v_template.dtype, head.v_template.device
+        if dense is None:
+            return torch.zeros(0, 1, dtype=torch.long, device=dev), torch.zeros(0, 1, dtype=dtype, device=dev)
+        index = torch.as_tensor(np.asarray(dense[0]), dtype=torch.long, device=dev)
+        weight = torch.as_tensor(np.asarray(dense[1]), dtype=dtype, device=dev)
+        V = head.v_template.shape[0]
+        bad_ids = index.numel() > 0 and (int(index.min()) < 0 or int(index.max()) >= V)
+        if index.dim() != 2 or weight.shape != index.shape or bad_ids:
+            raise ImavatarError(f"tracking: dense points must be index and weight [D, n] with vertex ids below {V} "
+                                f"(head '{head.spec.name}'), got {list(index.shape)} and {list(weight.shape)}")
+        return index, weight
+
+    @staticmethod
     def _iris_vertices(head: MorphableHead) -> Tensor:
         out = []
         with torch.no_grad():
@@ -98,12 +118,16 @@ class LandmarkModel(nn.Module):
         return 68 + len(self.iris)
 
     @property
+    def n_dense(self) -> int:
+        return int(self.dense_index.shape[0])
+
+    @property
     def n_shape(self) -> int:
         return int(self.shape_dirs.shape[1])
 
     def forward(self, expression: Tensor, pose: Tensor, shape: Tensor | None = None) -> Tensor:
         """expression [B, 50], pose [B, 15], shape [S] or [B, S] (None: zero)
-        -> landmarks [B, 68 (+2), 3] in world (head) space."""
+        -> landmarks [B, 68 (+2) + D, 3] in world (head) space (the dense points last)."""
         B = expression.shape[0]
         v_shaped = self.v_template + L.blend_shapes(expression, self.expr_dirs)  # [B, U, 3]
         joints = self.j_template + torch.einsum("bk,jkd->bjd", expression, self.j_dirs)  # [B, 5, 3]
@@ -116,7 +140,8 @@ class LandmarkModel(nn.Module):
         _, A = L.batch_rigid_transform(rot, joints, self.parents)
         verts = L.skin_points(v_posed, self.weights, A)  # [B, U, 3]
         lmk = torch.einsum("blkd,lk->bld", verts[:, self.tri], self.bary)
-        return torch.cat([lmk, verts[:, self.iris]], 1)
+        dense = torch.einsum("bjnd,jn->bjd", verts[:, self.dense_index], self.dense_weight)
+        return torch.cat([lmk, verts[:, self.iris], dense], 1)
 
 
 @dataclass
@@ -140,6 +165,8 @@ class TrackingConfig:
     smooth_expr: float = 2e-2  # on mean squared change between consecutive frames
     smooth_pose: float = 2e-1
     smooth_trans: float = 2e-1
+    # total loss weight of the dense points when given (the 68 (+2) points' weights sum to 1); 0 leaves them out
+    dense_weight: float = 1.0
 
 
 @dataclass
@@ -150,6 +177,7 @@ class Track:
     landmarks: np.ndarray  # [N, K, 2] fitted landmarks, pixels
     error_px: np.ndarray  # [N] RMS reprojection error per frame, pixels
     shape: np.ndarray  # [S] shape coefficients shared by all frames (S = 0: no shape space)
+    dense_error_px: np.ndarray | None = None  # [N] RMS error of the dense points per frame (None: not used)
 
     def world_mats(self) -> np.ndarray:
         """[N, 3, 4]."""
@@ -191,13 +219,15 @@ def _diff2(x: Tensor) -> Tensor:
 
 
 def fit_landmarks(model: LandmarkModel, observed: np.ndarray, K: np.ndarray, size: int,
-                  cfg: TrackingConfig | None = None, progress: bool = True) -> Track:
+                  cfg: TrackingConfig | None = None, progress: bool = True,
+                  dense: np.ndarray | None = None, dense_weights: np.ndarray | None = None) -> Track:
     """Fit per-frame parameters (and one shared shape) to observed landmarks.
 
     observed: [N, 68 or 70, 2] pixels of a size x size image, frames in time order;
     K: [3, 3] intrinsics in pixels (K00 < 0). Iris points are used when both the
     observation and the model have them; the shape when the model has a shape space
-    and cfg.fit_shape.
+    and cfg.fit_shape. dense: [N, D, 2] pixels of the model's D dense points (None: not used),
+    dense_weights: [D] their relative loss weights (None: equal).
     """
     cfg = cfg or TrackingConfig()
     obs = torch.as_tensor(np.asarray(observed), dtype=torch.float32)
@@ -211,6 +241,7 @@ def fit_landmarks(model: LandmarkModel, observed: np.ndarray, K: np.ndarray, siz
     Kt = torch.as_tensor(np.asarray(K), dtype=torch.float32)
     w = torch.from_numpy(landmark_weights(n_pts, cfg.jaw_weight, cfg.iris_weight))
     w = w / w.sum()
+    obs_d, w_d = _dense_inputs(model, dense, dense_weights, N, cfg.dense_weight)
 
     with torch.no_grad():
         rest = model(*[torch.zeros(1, n) for n in (N_EXPR, 15)])[0]
@@ -222,15 +253,19 @@ def fit_landmarks(model: LandmarkModel, observed: np.ndarray, K: np.ndarray, siz
 
     def predict():
         pose = assemble_pose(p["neck"], p["jaw"], p["eyes"])
-        pts = model(p["expr"], pose, p["shape"] if len(p["shape"]) else None)[:, :n_pts]
+        out = model(p["expr"], pose, p["shape"] if len(p["shape"]) else None)
+        pts = torch.cat([out[:, :n_pts], out[:, model.count:model.count + len(w_d)]], 1)
         wm = torch.cat([eye3.expand(N, 3, 3), p["trans"][:, :, None]], 2)
-        return project(pts, wm, Kt.expand(N, 3, 3)), pose, obs
+        uv = project(pts, wm, Kt.expand(N, 3, 3))
+        return uv[:, :n_pts], pose, obs, uv[:, n_pts:]
 
     def loss_fn(rigid: bool):
-        uv, pose, _ = predict()
+        uv, pose, _, uv_d = predict()
         r2 = ((uv - obs) / size).pow(2).sum(-1)  # [N, P]
         neck, jaw, eyes, expr = p["neck"], p["jaw"], p["eyes"], p["expr"]
         data = (robust(r2, cfg.sigma) * w).sum(1).mean()
+        if len(w_d):
+            data = data + (robust(((uv_d - obs_d) / size).pow(2).sum(-1), cfg.sigma) * w_d).sum(1).mean()
         loss = data + cfg.smooth_trans * _diff2(p["trans"]) + cfg.smooth_pose * _diff2(neck) \
             + cfg.neck_prior * neck.pow(2).sum(1).mean()
         if not rigid:
@@ -246,11 +281,29 @@ def fit_landmarks(model: LandmarkModel, observed: np.ndarray, K: np.ndarray, siz
     finally:
         torch.set_num_threads(threads)
     with torch.no_grad():
-        uv, pose, obs = predict()
+        uv, pose, obs, uv_d = predict()
         err = ((uv - obs).pow(2).sum(-1).mean(1)).sqrt()
+        err_d = ((uv_d - obs_d).pow(2).sum(-1).mean(1)).sqrt().numpy() if len(w_d) else None
     as_np = lambda t: t.detach().numpy().copy()  # noqa: E731
     return Track(expression=as_np(p["expr"]), pose=as_np(pose), translation=as_np(p["trans"]),
-                 landmarks=uv.numpy(), error_px=err.numpy(), shape=as_np(p["shape"]))
+                 landmarks=uv.numpy(), error_px=err.numpy(), shape=as_np(p["shape"]), dense_error_px=err_d)
+
+
+def _dense_inputs(model: LandmarkModel, dense, weights, N: int, total: float) -> tuple[Tensor, Tensor]:
+    """Observed dense points [N, D, 2] and their loss weights [D], summing to `total` (the 68 (+2)
+    points' weights sum to 1); empty when not used."""
+    if dense is None or total <= 0:
+        return torch.zeros(N, 0, 2), torch.zeros(0)
+    obs = torch.as_tensor(np.asarray(dense), dtype=torch.float32)
+    D = model.n_dense
+    if obs.shape != (N, D, 2) or D == 0:
+        raise ImavatarError(f"tracking: dense points must be [N={N}, D={D}, 2] for this model, got {list(obs.shape)}")
+    if not torch.isfinite(obs).all():
+        raise ImavatarError("tracking: dense points contain NaN or inf")
+    w = torch.ones(D) if weights is None else torch.as_tensor(np.asarray(weights), dtype=torch.float32)
+    if w.shape != (D,) or not torch.isfinite(w).all() or (w < 0).any() or w.sum() <= 0:
+        raise ImavatarError(f"tracking: dense weights must be [{D}] finite, non-negative, not all zero")
+    return obs, total * w / w.sum()
 
 
 def _optimise(cfg: TrackingConfig, loss_fn, p: dict, progress: bool) -> None:
