@@ -5,7 +5,7 @@ import os
 
 from ._options import add_config_arguments, config_from_args
 
-OPTIONS = ("fps", "resolution", "test_from", "max_frames", "preview", "tracking.iters")  # PreprocessConfig's flags
+OPTIONS = ("fps", "resolution", "test_from", "max_frames", "preview", "dense", "tracking.iters")  # PreprocessConfig's flags
 HELP = "make a training dataset from your own video: crop, masks, landmarks, head tracking"
 
 

@@ -59,9 +59,9 @@ class PreprocessConfig:
     n_shape_min: int = 100  # shape_params are written with at least this many values (the format's 100)
     # 'ibug', 'builtin' (calibrated to the built-in head) or 'auto' (by the subject)
     keypoints: str = choice("auto", ("auto",) + CONVENTIONS)
-    # fit the shape (and all else) to every face-mesh point too, for heads on the built-in topology
-    # with the 'builtin' keypoints (dense.py); the 68 (+2) keypoints written stay the same
     dense: bool = False
+    """fit the built-in head (builtin:space, builtin:0) to all 468 face-mesh points too (calibrated dense
+    correspondences), not only the 68 (+2) keypoints, which are written unchanged"""
     detect: DetectConfig = field(default_factory=DetectConfig)
     tracking: TrackingConfig = field(default_factory=TrackingConfig)
 
@@ -196,7 +196,7 @@ def preprocess(source: str | Path, out: str | Path, spec: HeadSpec, cfg: Preproc
     crops = crop_frames(footage, faces, keep, S, convention)
     K = intrinsics_matrix(torch.from_numpy(intrinsics), S).numpy()
     head = MorphableHead(spec).float()
-    table = dense_table() if cfg.dense and convention == "builtin" else None
+    table = dense_table() if cfg.dense and convention == "builtin" and faces.crop_mesh is not None else None
     if table is not None and not fits_topology(table, spec.num_vertices):
         table = None  # a fixed person builtin:K (K > 0) has its own mesh: the 68 (+2) points only
     model = LandmarkModel(head, shape_dirs, None if table is None else (table.index, table.weight))

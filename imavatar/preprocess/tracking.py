@@ -5,7 +5,9 @@ As in the authors' tracker the global rotation stays zero (the neck carries the 
 rotation) and the camera rotation is the identity, so world_mat = [I | t] per frame.
 The loss is a robust (Cauchy) 2D reprojection error of the 68 landmarks and the two
 iris centres, plus priors on shape, expression and pose and first-difference smoothness
-over consecutive frames; all frames are optimised together with Adam.
+over consecutive frames; all frames are optimised together with Adam. Heads on the built-in
+topology also fit the face mesh's other points (dense.py), each a fixed surface point of the head,
+in the same robust loss with its own weight.
 
 Shape: a FLAME model brings its identity space (`load_flame_shape_space`), the built-in
 head its own (`builtin_shape_space`, subject `builtin:space`), and one coefficient vector
@@ -166,7 +168,7 @@ class TrackingConfig:
     smooth_pose: float = 2e-1
     smooth_trans: float = 2e-1
     # total loss weight of the dense points when given (the 68 (+2) points' weights sum to 1); 0 leaves them out
-    dense_weight: float = 1.0
+    dense_weight: float = 3.0
 
 
 @dataclass

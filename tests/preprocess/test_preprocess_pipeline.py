@@ -282,3 +282,25 @@ def test_flame_shape_is_fitted_and_training_rebuilds_that_head(tmp_path, capsys)
     torch.testing.assert_close(trained, fitted, atol=1e-5, rtol=0)
     for f in seq.frames:
         assert f.extra["fit_error_px"] < 6
+
+
+@needs_mediapipe
+def test_dense_points_change_the_fit_not_the_keypoints(tmp_path, capsys):
+    """`--dense` fits the built-in head to all 468 face-mesh points too: the dataset records it and
+    the 68 (+2) keypoints written are the same as without it."""
+    from imavatar.cli import main
+    from imavatar.data.format import read_sequence
+
+    write_video(tmp_path / "me.mp4", astronaut_frames(6))
+    runs = {}
+    for flag in ("--no-dense", "--dense"):
+        out = tmp_path / flag.strip("-")
+        assert main(["preprocess", str(tmp_path / "me.mp4"), "--out", str(out), "--res", "128", "--iters", "150",
+                     "--quiet", flag]) == 0
+        runs[flag] = read_sequence(out / "train", check_images="none")
+    plain, dense = runs["--no-dense"], runs["--dense"]
+    assert plain.extra["preprocess"]["dense_points"] == 0 and dense.extra["preprocess"]["dense_points"] == 468
+    for a, b in zip(plain.frames, dense.frames):
+        np.testing.assert_array_equal(a.flame_keypoints, b.flame_keypoints)
+        assert b.extra["fit_error_px"] < 6
+    assert not np.allclose(plain.shape_params, dense.shape_params)
