@@ -75,8 +75,9 @@ class BMorphAvatar(ImplicitAvatar):
     def __init__(self, head: MorphableHead, config: FieldsConfig):
         super().__init__(head, config, deformer=BackwardMorphDeformer(config.deformation))
 
-    def surface_attributes(self, x_c: Tensor, frame: Tensor, cond: Condition, create_graph: bool = False) -> dict:
-        attrs = super().surface_attributes(x_c, frame, cond, create_graph)
+    def surface_attributes(self, x_c: Tensor, frame: Tensor, cond: Condition, create_graph: bool = False,
+                           lit: bool = True) -> dict:
+        attrs = super().surface_attributes(x_c, frame, cond, create_graph, lit)
         if torch.is_grad_enabled():  # the FLAME loss's E, P, W live at the deformed hit
             attrs.update(self.deformer.fields_at(attrs["x_d"], frame, cond))
         return attrs
@@ -97,8 +98,9 @@ class DNetAvatar(ImplicitAvatar):
         idx = torch.cdist(x_c.detach(), v_c).argmin(-1)
         return v_c[idx] - v_d[frame, idx]
 
-    def surface_attributes(self, x_c: Tensor, frame: Tensor, cond: Condition, create_graph: bool = False) -> dict:
-        attrs = super().surface_attributes(x_c, frame, cond, create_graph)
+    def surface_attributes(self, x_c: Tensor, frame: Tensor, cond: Condition, create_graph: bool = False,
+                           lit: bool = True) -> dict:
+        attrs = super().surface_attributes(x_c, frame, cond, create_graph, lit)
         if torch.is_grad_enabled():
             attrs["D"] = self.deformer.displacement(attrs["x_d"], frame, cond)
             attrs["D_gt"] = self.pseudo_gt_displacement(x_c, frame, cond)

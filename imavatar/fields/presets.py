@@ -6,7 +6,7 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field
 
-from ..errors import ImavatarError, check_options
+from ..errors import ImavatarError, check_choices, check_options, choice
 
 ENCODINGS = ("frequency", "hashgrid")  # GeometryConfig.encoding
 
@@ -77,6 +77,10 @@ class TextureConfig:
     """expression (50) + jaw pose (3) are squeezed to this many values"""
     weight_norm: bool = True
     """weight normalisation on every layer"""
+    shading: str = choice("none", ("none", "sh"))
+    """none: the MLP's output is the colour and it sees the deformed normal (Eq. 7); sh: it is an
+    albedo, not given the normal, times a learned spherical-harmonics irradiance of the normal,
+    so the images' shading can only be explained by the geometry"""
 
 
 @dataclass
@@ -93,7 +97,9 @@ class FieldsConfig:
     def from_dict(cls, data: dict, source: str = "config") -> "FieldsConfig":
         def build(kind, values):
             check_options(kind, values, source)
-            return kind(**values)
+            built = kind(**values)
+            check_choices(built)
+            return built
 
         data = dict(data)
         out = cls(
@@ -123,7 +129,10 @@ def cpu() -> FieldsConfig:
         # start the geometry features are smooth and no longer carry that detail for the texture (pale
         # eyes); 1500 steps on the detailed demo subject: training frames 31.7 against 26.0 dB,
         # test split 27.1 against 24.6 dB
-        texture=TextureConfig(n_layers=3, hidden=128, n_freqs=8),
+        # shaded (albedo x a learned spherical-harmonics light of the normal): 1500 steps on the detailed
+        # demo subject, test split 27.5 against 26.7 dB and 6.4 against 6.6 deg, training frames 31.3
+        # against 30.3 dB (benchmarks/README.md)
+        texture=TextureConfig(n_layers=3, hidden=128, n_freqs=8, shading="sh"),
     )
 
 

@@ -97,20 +97,21 @@ class ImplicitAvatar(HeadDriven):
 
     # ------------------------------------------------------------------ appearance
     def color_points(self, x_c: Tensor, normal_d: Tensor, feature: Tensor, frame: Tensor,
-                     cond: Condition) -> Tensor:
-        """x_c: [M, 3], normal_d: [M, 3] deformed-space unit normal, feature: [M, F] -> rgb [M, 3]"""
+                     cond: Condition, lit: bool = True) -> Tensor:
+        """x_c: [M, 3], normal_d: [M, 3] deformed-space unit normal, feature: [M, F] -> rgb [M, 3]
+        (lit=False: a shaded texture's albedo)"""
         return self.texture(x_c, normal_d, cond.expression[frame].to(x_c.dtype),
-                            cond.pose[frame][:, JAW].to(x_c.dtype), feature)
+                            cond.pose[frame][:, JAW].to(x_c.dtype), feature, lit=lit)
 
     def surface_attributes(self, x_c: Tensor, frame: Tensor, cond: Condition,
-                           create_graph: bool = False) -> dict:
+                           create_graph: bool = False, lit: bool = True) -> dict:
         """Everything shading needs at canonical surface points x_c [M, 3]:
-        x_d [M, 3], sdf [M], normal (deformed, Eq. 6) [M, 3], rgb [M, 3]."""
+        x_d [M, 3], sdf [M], normal (deformed, Eq. 6) [M, 3], rgb [M, 3] (lit=False: albedo)."""
         sdf, feature, grad = self.sdf_gradient(x_c, frame, cond, create_graph)
         x_d, jac = self.deformer.jacobian(x_c, frame, cond, create_graph)
         normal = deformed_normal(grad, jac)
         return {"x_d": x_d, "sdf": sdf, "normal": normal,
-                "rgb": self.color_points(x_c, normal, feature, frame, cond)}
+                "rgb": self.color_points(x_c, normal, feature, frame, cond, lit)}
 
     # ------------------------------------------------------------------ baking (viewer)
     @torch.no_grad()
@@ -124,7 +125,8 @@ class ImplicitAvatar(HeadDriven):
             v = vertices[s:s + chunk].to(self.device, self.dtype)
             frame = torch.zeros(v.shape[0], dtype=torch.long, device=v.device)
             part = {k: t.detach() for k, t in self.deformer.point_fields(v).items()}
-            attrs = self.surface_attributes(v, frame, cond)
+            # a mesh is lit by whoever draws it (the viewer, a glTF renderer): a shaded texture gives its albedo
+            attrs = self.surface_attributes(v, frame, cond, lit=False)
             part["rgb"], part["normal"] = attrs["rgb"].detach(), attrs["normal"].detach()
             for k, t in part.items():
                 out.setdefault(k, []).append(t)

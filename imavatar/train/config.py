@@ -97,6 +97,9 @@ class TrainConfig:
     """Adam steps distilling the template's E, P, W into the deformation field ('distill' only)"""
     table_lr_factor: float = 10.0
     """hash-grid geometries: the feature tables learn at this multiple of --lr"""
+    shading_lr_factor: float = 25.0
+    """shaded textures (the preset's texture shading 'sh'): the 27 light coefficients learn at this
+    multiple of --lr (at 1x the light barely moves from its uniform start and the albedo takes the shading)"""
     coarse_to_fine: int = 1000
     """hash-grid geometries from a sphere: steps over which the finer levels open (a template start
     fits every level at once and trains them all from step 0)"""
@@ -154,7 +157,8 @@ class TrainConfig:
                 raise ImavatarError(f"--{name.replace('_', '-')} must be >= 1, got {value}")
         if self.grad_clip < 0:
             raise ImavatarError(f"--grad-clip must be >= 0 (0 = off), got {self.grad_clip}")
-        if not self.table_lr_factor > 0:
-            raise ImavatarError(f"--table-lr-factor must be positive, got {self.table_lr_factor}")
+        for name, value in (("table_lr_factor", self.table_lr_factor), ("shading_lr_factor", self.shading_lr_factor)):
+            if not value > 0:
+                raise ImavatarError(f"--{name.replace('_', '-')} must be positive, got {value}")
         if not self.lr > 0:
             raise ImavatarError(f"--lr must be positive, got {self.lr}")
