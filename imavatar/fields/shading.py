@@ -33,3 +33,14 @@ class SHShading(nn.Module):
 
     def forward(self, normal: Tensor) -> Tensor:
         return sh_basis(normal) @ self.coeffs.to(normal.dtype)
+
+    def exposure(self, normal: Tensor) -> Tensor:
+        """normal: [V, 3] a mesh's unit normals (the face looks along +z) -> [3] the light's mean
+        irradiance on the side the camera saw, cosine-weighted.
+
+        The images fix albedo times light, not each: scaled by this, a mesh's albedo drawn under a
+        white light from the front has the colour and brightness of the renders."""
+        w = normal[:, 2].clamp(min=0.0)
+        w = w if w.sum() > 0 else torch.ones_like(w)  # nothing faces the camera: the plain mean
+        irradiance = self(normal).clamp(min=0.0)
+        return (w[:, None] * irradiance).sum(0) / w.sum().clamp(min=1e-8)

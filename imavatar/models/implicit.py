@@ -130,4 +130,7 @@ class ImplicitAvatar(HeadDriven):
             part["rgb"], part["normal"] = attrs["rgb"].detach(), attrs["normal"].detach()
             for k, t in part.items():
                 out.setdefault(k, []).append(t)
-        return {k: torch.cat(t) for k, t in out.items()}
+        out = {k: torch.cat(t) for k, t in out.items()}
+        if self.texture.shading is not None:
+            out["rgb"] = (out["rgb"] * self.texture.shading.exposure(out["normal"])).clamp(0.0, 1.0)
+        return out

@@ -63,19 +63,30 @@ def test_the_lights_get_their_own_learning_rate():
     assert all(g["lr_factor"] == 1.0 for g in groups if g is not lights[0])
 
 
-def test_baked_mesh_colours_are_the_albedo_the_renders_are_lit():
+def test_baked_mesh_colours_are_the_albedo_at_the_exposure_of_the_renders():
     from imavatar.models.implicit import ImplicitAvatar
     from imavatar.morphable.head import MorphableHead
     from imavatar.morphable.subject import resolve_subject
 
     avatar = ImplicitAvatar.from_preset(MorphableHead(resolve_subject("builtin:0")), "cpu")
     assert avatar.texture.shading is not None  # the cpu preset shades
-    verts = avatar.head.canonical_mesh()[:50]
-    frame = torch.zeros(50, dtype=torch.long)
+    verts = avatar.head.canonical_mesh()[::100]  # all round the head
+    frame = torch.zeros(verts.shape[0], dtype=torch.long)
     before = avatar.bake(verts)["rgb"]
     lit_before = avatar.surface_attributes(verts, frame, avatar.canonical_condition())["rgb"].detach()
     with torch.no_grad():
         avatar.texture.shading.coeffs[2] = 1.0  # light from the front
-    assert torch.allclose(avatar.bake(verts)["rgb"], before)  # the viewer and glTF light the mesh themselves
+    baked = avatar.bake(verts)
+    # the viewer and glTF light the mesh themselves: the bake is the albedo, at the renders' exposure
+    expo = avatar.texture.shading.exposure(baked["normal"]).detach()
+    assert expo.min() > 1.0
+    assert torch.allclose(baked["rgb"], (before * expo).clamp(0, 1), atol=1e-6)
     lit_after = avatar.surface_attributes(verts, frame, avatar.canonical_condition())["rgb"].detach()
     assert not torch.allclose(lit_after, lit_before)
+    # the images cannot tell a reddish light on a grey albedo from a white light on a reddish one:
+    # the bake keeps the light's colour, so a mesh has the colour the renders show
+    with torch.no_grad():
+        avatar.texture.shading.coeffs[2] = 0.0
+        avatar.texture.shading.coeffs[0] *= torch.tensor([1.2, 1.0, 0.8])
+    tinted = avatar.bake(verts)["rgb"]
+    assert torch.allclose(tinted, (before * torch.tensor([1.2, 1.0, 0.8])).clamp(0, 1), atol=1e-6)
