@@ -46,6 +46,9 @@ class GeometryConfig:
     template_sdf: int = 0
     """grid resolution of the template's signed distance added to the learned sdf (0 = none: the
     network alone, as in the paper)"""
+    template_sdf_parts: bool = False
+    """the template's small closed parts (the eyeballs) on finer grids of their own, the sdf being
+    the minimum when queried (fields/template_sdf.py); off: every part on the one grid"""
 
     def __post_init__(self):
         if self.encoding not in ENCODINGS:

@@ -7,8 +7,11 @@ the template's own signed distance, sampled on a grid over the template's box an
 trilinearly: an untrained residual is the template, to grid accuracy, and training learns
 the person's difference from it (with the deformation field's template prior, an untrained
 avatar scores 5.9 deg on the detailed demo subject's test split at 128^3, the template itself
-3.7; the grid's own normals are 2.9 deg from the template's face normals). Outside the box the
-distance to the box is added, which keeps the field continuous and growing away from the head.
+3.7). Outside the box the distance to the box is added, which keeps the field continuous and
+growing away from the head. Optionally (`parts`) small closed parts (the eyeballs) get finer
+grids of their own and the field is their minimum at query time, so the crease where they leave
+the skin stays sharp: untrained 5.55 deg, the eyelid margins' normals no longer blended over a
+cell (training gives most of that back: benchmarks/README.md).
 
 Node values are exact near the surface (the signed distance to the tangent plane of the
 nearest of 200k surface samples, which is the surface's distance within the sample spacing)
@@ -27,6 +30,9 @@ from ..morphable.template_surface import TemplateSurface, face_frames
 from .template_prior import template_box, trilinear_corners
 
 BAND_CELLS = 3.0  # nodes within this many cells (plus an edge length) of the surface get exact values
+SMALL_PART = 0.35  # parts narrower than this fraction of the template's box get a grid of their own
+PART_CELL = 0.25  # a small part's grid cell, as a fraction of the main grid's
+PART_PAD = 0.3  # a small part's box margin, as a fraction of its size
 
 
 def bake_signed_distance(surface: TemplateSurface, lo: np.ndarray, hi: np.ndarray, resolution: int) -> Tensor:
@@ -64,61 +70,142 @@ def bake_union(vertices: Tensor, faces: Tensor, lo: np.ndarray, hi: np.ndarray, 
     the grid is the minimum of each part's own signed distance: one distance to the nearest sample
     of all parts would call the skin's inside next to an eyeball outside, a thin shell around the
     eyes that the tracer hits and marching cubes meshes. Dense samples are shared by area."""
-    parts = []
-    for idx in mesh_components(faces.cpu().numpy()):
-        used, local = torch.unique(faces[idx], return_inverse=True)  # the part's own vertices
-        parts.append((vertices[used], local, float(face_frames(vertices, faces[idx])[1].sum())))
+    parts = [_own_part(vertices, faces[idx]) for idx in mesh_components(faces.cpu().numpy())]
     total = sum(area for _, _, area in parts)
     grids = [bake_signed_distance(TemplateSurface(v, f, max(10_000, int(n_dense * area / total))), lo, hi, resolution)
              for v, f, area in parts]
     return torch.stack(grids).amin(0)
 
 
-def bake_head(head, resolution: int) -> tuple[Tensor, Tensor, Tensor]:
-    """The head's canonical template -> grid [R, R, R], lo [3], hi [3] (a few seconds at 128^3)."""
+def _own_part(vertices: Tensor, faces: Tensor) -> tuple[Tensor, Tensor, float]:
+    """One part's own vertices [v, 3], its faces [f, 3] indexing them, and its area."""
+    used, local = torch.unique(faces, return_inverse=True)
+    return vertices[used], local, float(face_frames(vertices, faces)[1].sum())
+
+
+def small_part_box(verts: np.ndarray, main_cell: float) -> tuple[np.ndarray, np.ndarray, int]:
+    """A small part's vertices [v, 3] -> its own grid's lo [3], hi [3] and resolution (cells a
+    PART_CELL of the main grid's, padded by PART_PAD of its size and at least two main cells)."""
+    size = verts.max(0) - verts.min(0)
+    pad = max(PART_PAD * float(size.max()), 2 * main_cell)
+    lo, hi = verts.min(0) - pad, verts.max(0) + pad
+    res = int(np.clip(np.ceil(float((hi - lo).max()) / (PART_CELL * main_cell)) + 1, 8, 96))
+    return lo, hi, res
+
+
+def bake_parts(vertices: Tensor, faces: Tensor, lo: np.ndarray, hi: np.ndarray, resolution: int,
+               n_dense: int = 200_000) -> tuple[Tensor, tuple]:
+    """A template of closed parts -> (main grid [R, R, R] over [lo, hi], small parts).
+
+    The union of the large parts (the skin) is baked on the main grid; each small part (an eyeball:
+    narrower than SMALL_PART of the box) on its own finer grid over its own box, and TemplateSDF
+    takes the minimum when it is queried. Trilinear blending of one grid's min() rounds the crease
+    where an eyeball leaves the skin over a cell, and the eyelid margins' normals with it.
+    small parts: (grids [P, r, r, r], lo [P, 3], hi [P, 3]), every part at the largest resolution r."""
+    main_cell = float(((hi - lo) / (resolution - 1)).max())
+    big, small = [], []
+    for idx in mesh_components(faces.cpu().numpy()):
+        part = faces[idx]
+        verts = vertices[torch.unique(part)].double().cpu().numpy()
+        narrow = float((verts.max(0) - verts.min(0)).max()) < SMALL_PART * float((hi - lo).max())
+        (small if narrow and big else big).append(part)  # the largest part always goes on the main grid
+    main = bake_union(vertices, torch.cat(big), lo, hi, resolution, n_dense)
+    boxes = [small_part_box(vertices[torch.unique(f)].double().cpu().numpy(), main_cell) for f in small]
+    res = max((r for _, _, r in boxes), default=2)
+    grids = []
+    for f, (plo, phi, _) in zip(small, boxes):
+        v, local, _ = _own_part(vertices, f)
+        grids.append(bake_signed_distance(TemplateSurface(v, local, 20_000), plo, phi, res))
+    stack = lambda xs, shape: torch.stack(xs) if xs else torch.zeros(shape)  # noqa: E731
+    return main, (stack(grids, (0, res, res, res)), stack([torch.from_numpy(b[0]) for b in boxes], (0, 3)).float(),
+                  stack([torch.from_numpy(b[1]) for b in boxes], (0, 3)).float())
+
+
+def bake_head(head, resolution: int, parts: bool = False) -> tuple:
+    """The head's canonical template -> grid [R, R, R], lo [3], hi [3] and, with parts, the small
+    parts' grids (bake_parts; without, every part is on the main grid). A few seconds at 128^3."""
     with torch.no_grad():
         verts = head.canonical_mesh()
     lo, hi = template_box(verts.double().cpu().numpy())
-    return bake_union(verts, head.faces, lo, hi, resolution), torch.from_numpy(lo), torch.from_numpy(hi)
+    box = torch.from_numpy(lo), torch.from_numpy(hi)
+    if not parts:
+        return (bake_union(verts, head.faces, lo, hi, resolution), *box)
+    main, small = bake_parts(verts, head.faces, lo, hi, resolution)
+    return main, *box, small
+
+
+def grid_lookup(grid: Tensor, lo: Tensor, hi: Tensor, resolution: int, x: Tensor) -> Tensor:
+    """Trilinear value of a resolution^3 grid (flat [R^3]) over [lo, hi] at x [N, 3] -> [N]; outside the
+    box the distance to the box is added, which keeps the field continuous and growing away."""
+    lo, hi = lo.to(x), hi.to(x)
+    flat, w = trilinear_corners(x, lo, hi, resolution)
+    inside = (grid.to(x.dtype)[flat] * w).sum(-1)
+    beyond = torch.maximum(lo - x, x - hi).clamp_min(0)  # [N, 3], zero inside the box
+    outside = beyond.detach().amax(-1) > 0
+    return inside + torch.where(outside, (beyond.pow(2).sum(-1) + 1e-20).sqrt(), torch.zeros_like(inside))
 
 
 class TemplateSDF(nn.Module):
-    """A resolution^3 grid of signed distances (persistent buffers, so a checkpoint carries them).
+    """A resolution^3 grid of signed distances, and the template's small parts on finer grids of
+    their own, the field being their minimum (persistent buffers, so a checkpoint carries them).
 
-    bake: () -> (grid [R, R, R], lo [3], hi [3]), called on first use unless a state dict was
-    loaded first, so loading a checkpoint does not pay the bake."""
+    bake: () -> (grid [R, R, R], lo [3], hi [3][, small parts (grids [P, r, r, r], lo [P, 3], hi [P, 3])]),
+    called on first use unless a state dict was loaded first, so loading a checkpoint does not pay
+    the bake. Checkpoints from before the part grids (one grid) load with no parts."""
 
-    def __init__(self, resolution: int, bake: Callable[[], tuple[Tensor, Tensor, Tensor]] | None = None):
+    def __init__(self, resolution: int, bake: Callable[[], tuple] | None = None):
         super().__init__()
         self.resolution = int(resolution)
         self.register_buffer("grid", torch.zeros(self.resolution ** 3))  # [R^3]
         self.register_buffer("lo", torch.zeros(3))
         self.register_buffer("hi", torch.ones(3))
+        self._set_parts(torch.zeros(0, 8), torch.zeros(0, 3), torch.zeros(0, 3))
         self._bake = bake
         self.register_load_state_dict_post_hook(lambda module, keys: setattr(module, "_bake", None))
         self.register_state_dict_pre_hook(lambda module, prefix, keep_vars: module.ensure())
 
+    def _set_parts(self, grids: Tensor, lo: Tensor, hi: Tensor) -> None:
+        self.register_buffer("part_grid", grids.flatten(1).float().contiguous())  # [P, r^3]
+        self.register_buffer("part_lo", lo.float().reshape(-1, 3))  # [P, 3]
+        self.register_buffer("part_hi", hi.float().reshape(-1, 3))  # [P, 3]
+
+    @property
+    def part_resolution(self) -> int:
+        return round(self.part_grid.shape[1] ** (1 / 3)) if self.part_grid.shape[0] else 0
+
+    def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs):
+        # the part buffers take the checkpoint's shapes (a checkpoint without them has no parts)
+        keys = [prefix + k for k in ("part_grid", "part_lo", "part_hi")]
+        if all(k not in state_dict for k in keys):
+            state_dict.update(zip(keys, (torch.zeros(0, 8), torch.zeros(0, 3), torch.zeros(0, 3))))
+        if all(k in state_dict for k in keys):
+            self._set_parts(*(torch.zeros_like(state_dict[k]) for k in keys))
+        super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
+
     @classmethod
-    def from_head(cls, head, resolution: int = 128) -> "TemplateSDF":
-        return cls(resolution, lambda: bake_head(head, resolution))
+    def from_head(cls, head, resolution: int = 128, parts: bool = False) -> "TemplateSDF":
+        return cls(resolution, lambda: bake_head(head, resolution, parts))
 
     @torch.no_grad()
     def ensure(self) -> None:
-        """Bakes the grid if it was neither baked nor loaded yet."""
+        """Bakes the grids if they were neither baked nor loaded yet."""
         if self._bake is None:
             return
-        grid, lo, hi = self._bake()
+        baked = self._bake()
         self._bake = None
+        grid, lo, hi = baked[:3]
         self.grid.copy_(grid.reshape(-1))
         self.lo.copy_(lo)
         self.hi.copy_(hi)
+        if len(baked) > 3:
+            dev = self.grid.device
+            self._set_parts(*(t.to(dev) for t in baked[3]))
 
     def forward(self, x: Tensor) -> Tensor:
         """x: [N, 3] -> sdf [N] (differentiable in x)"""
         self.ensure()
-        lo, hi = self.lo.to(x), self.hi.to(x)
-        flat, w = trilinear_corners(x, lo, hi, self.resolution)
-        inside = (self.grid.to(x.dtype)[flat] * w).sum(-1)
-        beyond = torch.maximum(lo - x, x - hi).clamp_min(0)  # [N, 3], zero inside the box
-        outside = beyond.detach().amax(-1) > 0
-        return inside + torch.where(outside, (beyond.pow(2).sum(-1) + 1e-20).sqrt(), torch.zeros_like(inside))
+        sdf = grid_lookup(self.grid, self.lo, self.hi, self.resolution, x)
+        r = self.part_resolution
+        for p in range(self.part_grid.shape[0]):
+            sdf = torch.minimum(sdf, grid_lookup(self.part_grid[p], self.part_lo[p], self.part_hi[p], r, x))
+        return sdf

@@ -64,7 +64,8 @@ class ImplicitAvatar(HeadDriven):
         if self.config.deformation.template_prior > 0 and isinstance(field, DeformationField):
             field.attach_prior(TemplatePrior.from_head(head, self.config.deformation.template_prior))
         if self.config.geometry.template_sdf > 0 and isinstance(self.geometry, GeometryField):
-            self.geometry.attach_prior(TemplateSDF.from_head(head, self.config.geometry.template_sdf))
+            self.geometry.attach_prior(TemplateSDF.from_head(head, self.config.geometry.template_sdf,
+                                                             self.config.geometry.template_sdf_parts))
 
     @classmethod
     def from_preset(cls, head: MorphableHead, name: str = "cpu", latent_dim: int = 0,

@@ -84,6 +84,10 @@ class TrainConfig:
     the template (--init-geometry-steps)"""
     template_sdf_resolution: int = 128
     """grid resolution of the 'prior' sdf start"""
+    template_sdf_parts: bool = False
+    """'prior' sdf start: the template's small parts (the eyeballs) on finer grids of their own
+    (untrained 5.55 against 5.91 deg test normal error on the demo subject; trained, see
+    benchmarks/README.md)"""
     init_geometry_steps: int = 600
     """Adam steps of the template fit of the sdf ('fit' only; 3-minute runs: 21.4 dB test face PSNR
     after 600 steps against 19.8 after 200)"""
@@ -100,6 +104,8 @@ class TrainConfig:
     shading_lr_factor: float = 25.0
     """shaded textures (the preset's texture shading 'sh'): the 27 light coefficients learn at this
     multiple of --lr (at 1x the light barely moves from its uniform start and the albedo takes the shading)"""
+    geometry_lr_factor: float = 1.0
+    """the geometry network (not its hash tables, see --table-lr-factor) learns at this multiple of --lr"""
     coarse_to_fine: int = 1000
     """hash-grid geometries from a sphere: steps over which the finer levels open (a template start
     fits every level at once and trains them all from step 0)"""
@@ -157,7 +163,8 @@ class TrainConfig:
                 raise ImavatarError(f"--{name.replace('_', '-')} must be >= 1, got {value}")
         if self.grad_clip < 0:
             raise ImavatarError(f"--grad-clip must be >= 0 (0 = off), got {self.grad_clip}")
-        for name, value in (("table_lr_factor", self.table_lr_factor), ("shading_lr_factor", self.shading_lr_factor)):
+        for name, value in (("table_lr_factor", self.table_lr_factor), ("shading_lr_factor", self.shading_lr_factor),
+                            ("geometry_lr_factor", self.geometry_lr_factor)):
             if not value > 0:
                 raise ImavatarError(f"--{name.replace('_', '-')} must be positive, got {value}")
         if not self.lr > 0:

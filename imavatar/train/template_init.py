@@ -53,14 +53,21 @@ def geometry_fit_loss(avatar, surface: TemplateSurface, generator: torch.Generat
 TABLE_LR_FACTOR = 5.0  # hash-grid tables learn at 5x the MLP's rate (1e-2 against 2e-3 here)
 
 
-def parameter_groups(module, table_lr_factor: float = TABLE_LR_FACTOR, shading_lr_factor: float = 1.0) -> list[dict]:
+def parameter_groups(module, table_lr_factor: float = TABLE_LR_FACTOR, shading_lr_factor: float = 1.0,
+                     geometry_lr_factor: float = 1.0) -> list[dict]:
     """Adam groups of a module's trainable parameters: hash-grid tables (geometry.table_parameters)
     at `table_lr_factor` times the base rate, light coefficients (SHShading) at `shading_lr_factor`,
-    everything else at 1x. Each group carries its 'lr_factor'; the caller sets lr = base * lr_factor."""
+    the rest of a `geometry` submodule at `geometry_lr_factor`, everything else at 1x. Each group
+    carries its 'lr_factor'; the caller sets lr = base * lr_factor."""
     tables = {id(p) for m in module.modules() if hasattr(m, "table_parameters") for p in m.table_parameters()}
     lights = {id(p) for m in module.modules() if isinstance(m, SHShading) for p in m.parameters()}
+    geometry = getattr(module, "geometry", None)
+    shape = {id(p) for p in geometry.parameters()} - tables if isinstance(geometry, torch.nn.Module) else set()
+    if geometry_lr_factor == 1.0:
+        shape = set()  # one group with the rest, in the order checkpoints from before the factor hold
     params = [p for p in module.parameters() if p.requires_grad]
-    groups = [{"params": [p for p in params if id(p) not in tables | lights], "lr_factor": 1.0},
+    groups = [{"params": [p for p in params if id(p) not in tables | lights | shape], "lr_factor": 1.0},
+              {"params": [p for p in params if id(p) in shape], "lr_factor": float(geometry_lr_factor)},
               {"params": [p for p in params if id(p) in tables], "lr_factor": float(table_lr_factor)},
               {"params": [p for p in params if id(p) in lights], "lr_factor": float(shading_lr_factor)}]
     return [g for g in groups if g["params"]]

@@ -99,12 +99,13 @@ class Trainer:
                 fields.deformation.template_prior = cfg.template_prior_resolution
             if cfg.init == "template" and cfg.geometry_init == "prior":
                 fields.geometry.template_sdf = cfg.template_sdf_resolution
+                fields.geometry.template_sdf_parts = cfg.template_sdf_parts
         self.avatar = build_avatar(self.spec, cfg.preset, device=self.device, method=cfg.method, fields=fields)
         # methods that always carry a per-frame code (NerFACE) say how long it is
         latent_dim = getattr(self.avatar, "frame_latent_dim", fields.geometry.latent_dim)
         self.codes = FrameCodes(len(self.dataset), latent_dim, cfg.refine_pose).to(self.device)
         self.renderer = make_renderer(self.avatar, cfg.tracer, cfg.tracing)
-        groups = parameter_groups(self.avatar, cfg.table_lr_factor, cfg.shading_lr_factor)
+        groups = parameter_groups(self.avatar, cfg.table_lr_factor, cfg.shading_lr_factor, cfg.geometry_lr_factor)
         groups[0]["params"] += [p for p in self.codes.parameters() if p.requires_grad]  # one group as before
         self.optimizer = torch.optim.Adam(groups, lr=cfg.lr)
         self.pseudo_gt = NearestVertexLookup.from_head(self.avatar.head, cfg.flame_max_distance)

@@ -9,7 +9,7 @@ import trimesh
 from imavatar.fields.geometry import GeometryField
 from imavatar.fields.presets import GeometryConfig
 from imavatar.fields.template_prior import template_box
-from imavatar.fields.template_sdf import TemplateSDF, bake_signed_distance, bake_union, mesh_components
+from imavatar.fields.template_sdf import TemplateSDF, bake_parts, bake_signed_distance, bake_union, mesh_components
 from imavatar.morphable.head import MorphableHead
 from imavatar.morphable.subject import resolve_subject
 from imavatar.morphable.template_surface import TemplateSurface
@@ -64,6 +64,50 @@ def test_a_union_of_piercing_parts_is_baked_as_the_minimum_of_their_distances():
     assert float((got - exact)[clear & (exact.abs() < 0.05)].abs().max()) < 5e-3
 
 
+def test_small_parts_on_their_own_grids_keep_the_crease_where_they_leave_the_big_one():
+    # the eyeball case again: on one grid the min() is blended over a cell at the crease, so the
+    # normals of the small part's rim are tilted toward the big part's; on its own grid they are not
+    big = trimesh.creation.icosphere(subdivisions=4, radius=RADIUS)
+    small = trimesh.creation.icosphere(subdivisions=3, radius=0.1)
+    centre = torch.tensor([0.0, 0.0, RADIUS - 0.03])
+    mesh = trimesh.util.concatenate([big, small.apply_translation(centre.numpy())])
+    verts, faces = torch.tensor(mesh.vertices, dtype=torch.float32), torch.tensor(mesh.faces)
+    lo, hi = template_box(verts.double().numpy())
+    main, parts = bake_parts(verts, faces, lo, hi, 32, n_dense=60_000)
+    assert parts[0].shape[0] == 1 and parts[0].shape[1] > 32  # the small sphere, on a finer grid
+    split = TemplateSDF(32, lambda: (main, torch.from_numpy(lo), torch.from_numpy(hi), parts))
+    one = bake_union(verts, faces, lo, hi, 32, n_dense=60_000)
+    single = TemplateSDF(32, lambda: (one, torch.from_numpy(lo), torch.from_numpy(hi)))
+    # points on the small sphere's visible rim, within a big-grid cell of the crease
+    d = torch.nn.functional.normalize(torch.randn(20000, 3, generator=torch.Generator().manual_seed(3)), dim=-1)
+    x = centre + 0.1 * d
+    rim = (x.norm(dim=-1) - RADIUS > 0) & (x.norm(dim=-1) - RADIUS < 0.03)
+    x, normal = x[rim], d[rim]
+    errors = []
+    for sdf in (split, single):
+        p = x.clone().requires_grad_(True)
+        grad, = torch.autograd.grad(sdf(p).sum(), p)
+        errors.append(torch.rad2deg(torch.acos(torch.nn.functional.cosine_similarity(grad, normal, -1).clamp(-1, 1))))
+    # measured: 1.7 deg on its own grid, 12.7 on one grid (3,320 rim points)
+    assert float(errors[0].mean()) < 3.0 and float(errors[0].mean()) < 0.3 * float(errors[1].mean())
+    # elsewhere the field is the union's distance
+    q = centre + (torch.rand(3000, 3, generator=torch.Generator().manual_seed(4)) * 2 - 1) * 0.16
+    exact = torch.minimum(q.norm(dim=-1) - RADIUS, (q - centre).norm(dim=-1) - 0.1)
+    with torch.no_grad():
+        got = split(q)
+    near = exact.abs() < 0.05
+    assert float((got - exact)[near].abs().max()) < 5e-3
+
+
+def test_a_checkpoint_from_before_the_part_grids_loads_with_none(sphere_sdf):
+    state = {k: v for k, v in sphere_sdf.state_dict().items() if not k.startswith("part_")}
+    loaded = TemplateSDF(40, lambda: pytest.fail("loading must not bake"))
+    loaded.load_state_dict(state)
+    x = torch.rand(50, 3) - 0.5
+    with torch.no_grad():
+        assert loaded.part_grid.shape[0] == 0 and torch.equal(loaded(x), sphere_sdf(x))
+
+
 def test_grid_normals_follow_the_surface_and_the_field_grows_outside_the_box(sphere_sdf, sphere):
     pts, normals, _, _ = sphere.sample(2000, torch.Generator().manual_seed(1))
     x = pts.clone().requires_grad_(True)
@@ -97,9 +141,12 @@ def test_loading_a_state_dict_does_not_bake_again(sphere_sdf):
         assert torch.equal(loaded(x), sphere_sdf(x)) and not calls
 
 
-def test_the_heads_grid_reproduces_its_canonical_surface():
+@pytest.mark.parametrize("parts", [False, True])
+def test_the_heads_grid_reproduces_its_canonical_surface(parts):
     head = MorphableHead(resolve_subject("builtin:0"))
-    prior = TemplateSDF.from_head(head, resolution=96)
+    prior = TemplateSDF.from_head(head, resolution=96, parts=parts)
+    prior.ensure()
+    assert prior.part_grid.shape[0] == (2 if parts else 0)  # the eyeballs
     surface = TemplateSurface.from_head(head, n_dense=20_000)
     pts, normals, face, _ = surface.sample(3000, torch.Generator().manual_seed(2))
     # the union's surface: samples of one part that lie inside another (an eyeball's back inside
@@ -119,5 +166,6 @@ def test_the_heads_grid_reproduces_its_canonical_surface():
     f = prior(x)
     grad, = torch.autograd.grad(f.sum(), x)
     angle = torch.rad2deg(torch.acos(torch.nn.functional.cosine_similarity(grad, normals[~hidden], -1).clamp(-1, 1)))
-    # measured at 96^3 on the union (66 of 3000 samples hidden): |f| mean 2.1e-4 scaled units, normal error 3.4 deg
+    # measured at 96^3 (66 of 3000 samples hidden): |f| mean 2.1e-4 scaled units, normal error 3.4 deg,
+    # 3.3 with the eyeballs on their own 41^3 grids
     assert float(f.detach().abs().mean()) < 3e-4 and float(angle.mean()) < 4.5

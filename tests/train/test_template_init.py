@@ -66,16 +66,18 @@ def test_flame_distance_is_zero_on_the_template_and_pulls_towards_it(surface):
 
 
 @pytest.mark.gl
-@pytest.mark.parametrize("init, distance, deformation, geometry", [
-    ("template", 10.0, "prior", "prior"), ("template", 10.0, "prior", "fit"), ("template", 10.0, "distill", "fit"),
-    ("sphere", 0.0, "prior", "prior")])
+@pytest.mark.parametrize("init, distance, deformation, geometry, parts", [
+    ("template", 10.0, "prior", "prior", False), ("template", 10.0, "prior", "prior", True),
+    ("template", 10.0, "prior", "fit", False), ("template", 10.0, "distill", "fit", False),
+    ("sphere", 0.0, "prior", "prior", False)])
 def test_every_init_trains_saves_resumes_and_evaluates(tiny_dataset, tmp_path, init, distance, deformation,
-                                                       geometry, monkeypatch):
+                                                       geometry, parts, monkeypatch):
     from imavatar.eval.evaluate import evaluate
 
     cfg = tiny_config(init=init, init_geometry_steps=20, init_deformation_steps=10, lr_warmup=3, resolution=0,
                       flame_distance_weight=distance, deformation_init=deformation, grad_clip=5.0,
-                      geometry_init=geometry, template_sdf_resolution=48)
+                      geometry_init=geometry, template_sdf_resolution=48, template_sdf_parts=parts,
+                      geometry_lr_factor=0.5 if parts else 1.0)
     trainer = Trainer(tiny_dataset, tmp_path / "run", cfg, progress=False)
     scalars = trainer.run(iters=3)
     assert ("flame_distance" in scalars) == (cfg.flame_distance_weight > 0)
@@ -93,6 +95,7 @@ def test_every_init_trains_saves_resumes_and_evaluates(tiny_dataset, tmp_path, i
     for avatar in (trainer.avatar, resumed.avatar, trained.avatar):
         assert (avatar.deformer.field.prior is not None) == has_prior
         assert (avatar.geometry.prior is not None) == has_sdf
+        assert not has_sdf or (avatar.geometry.prior.part_grid.shape[0] > 0) == parts  # the eyeballs' own grids
     x = torch.rand(64, 3) * 0.6 - 0.3
     with torch.no_grad():
         assert torch.allclose(resumed.avatar.deformer.field(x).bases, trained.avatar.deformer.field(x).bases)
@@ -144,9 +147,25 @@ def test_bad_init_is_one_clear_line():
                                          (dict(template_prior_resolution=1), "--template-prior-resolution"),
                                          (dict(grad_clip=-1.0), "--grad-clip"),
                                          (dict(geometry_init="mesh"), "--geometry-init must be one of"),
-                                         (dict(template_sdf_resolution=1), "--template-sdf-resolution")])
+                                         (dict(template_sdf_resolution=1), "--template-sdf-resolution"),
+                                         (dict(geometry_lr_factor=0.0), "--geometry-lr-factor must be positive")])
 def test_bad_deformation_start_is_one_clear_line(kw, message):
     from imavatar.errors import ImavatarError
 
     with pytest.raises(ImavatarError, match=message):
         TrainConfig(**kw).validate()
+
+
+def test_the_geometry_network_learns_at_its_own_rate_and_the_default_keeps_the_old_groups(head):
+    from imavatar.train.template_init import parameter_groups
+
+    avatar = ImplicitAvatar.from_preset(head, "cpu")
+    shape = {id(p) for p in avatar.geometry.parameters()}
+    slow = parameter_groups(avatar, 10.0, 25.0, geometry_lr_factor=0.1)
+    geo = [g for g in slow if g["lr_factor"] == 0.1]
+    assert len(geo) == 1 and {id(p) for p in geo[0]["params"]} == shape
+    assert not any(id(p) in shape for g in slow if g is not geo[0] for p in g["params"])
+    # at 1x the network stays in the base group, as optimiser states saved before the factor hold it
+    plain = parameter_groups(avatar, 10.0, 25.0)
+    assert [g["lr_factor"] for g in plain] == [1.0, 25.0]
+    assert sum(len(g["params"]) for g in plain) == sum(len(g["params"]) for g in slow)
