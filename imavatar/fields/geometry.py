@@ -106,7 +106,7 @@ class GeometryField(nn.Module):
             h = layer(h)
             if i < len(self.layers) - 1:
                 h = self.activation(h)
-        sdf = h[:, 0] if self.prior is None else h[:, 0] + self.prior(x)
+        sdf = h[:, 0] if self.prior is None else self.cfg.residual_scale * h[:, 0] + self.prior(x)
         return sdf, h[:, 1:]
 
     def sdf(self, x: Tensor, latent: Tensor | None = None) -> Tensor:

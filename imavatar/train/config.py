@@ -84,6 +84,9 @@ class TrainConfig:
     the template (--init-geometry-steps)"""
     template_sdf_resolution: int = 128
     """grid resolution of the 'prior' sdf start"""
+    sdf_residual_scale: float = 1.0
+    """'prior' sdf start: the learned sdf residual is scaled by this (below 1: the surface moves
+    slower than the texture's geometry features)"""
     template_sdf_parts: bool = False
     """'prior' sdf start: the template's small parts (the eyeballs) on finer grids of their own
     (untrained 5.55 against 5.91 deg test normal error on the demo subject; trained, see
@@ -164,7 +167,8 @@ class TrainConfig:
         if self.grad_clip < 0:
             raise ImavatarError(f"--grad-clip must be >= 0 (0 = off), got {self.grad_clip}")
         for name, value in (("table_lr_factor", self.table_lr_factor), ("shading_lr_factor", self.shading_lr_factor),
-                            ("geometry_lr_factor", self.geometry_lr_factor)):
+                            ("geometry_lr_factor", self.geometry_lr_factor),
+                            ("sdf_residual_scale", self.sdf_residual_scale)):
             if not value > 0:
                 raise ImavatarError(f"--{name.replace('_', '-')} must be positive, got {value}")
         if not self.lr > 0:

@@ -100,6 +100,7 @@ class Trainer:
             if cfg.init == "template" and cfg.geometry_init == "prior":
                 fields.geometry.template_sdf = cfg.template_sdf_resolution
                 fields.geometry.template_sdf_parts = cfg.template_sdf_parts
+                fields.geometry.residual_scale = cfg.sdf_residual_scale
         self.avatar = build_avatar(self.spec, cfg.preset, device=self.device, method=cfg.method, fields=fields)
         # methods that always carry a per-frame code (NerFACE) say how long it is
         latent_dim = getattr(self.avatar, "frame_latent_dim", fields.geometry.latent_dim)

@@ -131,6 +131,20 @@ def test_attached_prior_is_the_field_until_the_network_learns(sphere_sdf):
     assert g is not None and float(g[0].abs().sum()) > 0  # the residual's scale can grow from zero
 
 
+def test_the_residual_scale_scales_what_the_network_adds_to_the_template(sphere_sdf):
+    x = torch.rand(300, 3) - 0.5
+    added = []
+    for scale in (1.0, 0.1):
+        torch.manual_seed(0)
+        field = GeometryField(GeometryConfig(n_layers=2, hidden=32, feature_dim=8, n_freqs=2, residual_scale=scale))
+        field.attach_prior(sphere_sdf)
+        with torch.no_grad():
+            field.layers[-1].bias[0] = 0.05  # a trained residual
+            added.append(field.sdf(x) - sphere_sdf(x))
+    assert float(added[0].abs().min()) > 0.01
+    assert torch.allclose(added[1], 0.1 * added[0], atol=1e-6)
+
+
 def test_loading_a_state_dict_does_not_bake_again(sphere_sdf):
     state = sphere_sdf.state_dict()
     calls = []

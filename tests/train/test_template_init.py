@@ -148,7 +148,8 @@ def test_bad_init_is_one_clear_line():
                                          (dict(grad_clip=-1.0), "--grad-clip"),
                                          (dict(geometry_init="mesh"), "--geometry-init must be one of"),
                                          (dict(template_sdf_resolution=1), "--template-sdf-resolution"),
-                                         (dict(geometry_lr_factor=0.0), "--geometry-lr-factor must be positive")])
+                                         (dict(geometry_lr_factor=0.0), "--geometry-lr-factor must be positive"),
+                                         (dict(sdf_residual_scale=-1.0), "--sdf-residual-scale must be positive")])
 def test_bad_deformation_start_is_one_clear_line(kw, message):
     from imavatar.errors import ImavatarError
 
