@@ -47,11 +47,11 @@ class GeometryConfig:
     """grid resolution of the template's signed distance added to the learned sdf (0 = none: the
     network alone, as in the paper)"""
     template_sdf_parts: bool = False
+    """the template's small closed parts (the eyeballs) on finer grids of their own, the sdf being
+    the minimum when queried (fields/template_sdf.py); off: every part on the one grid"""
     residual_scale: float = 1.0
     """with the template sdf: the network's sdf is scaled by this before the template's is added,
     so below 1 the surface moves slower than the features the texture reads"""
-    """the template's small closed parts (the eyeballs) on finer grids of their own, the sdf being
-    the minimum when queried (fields/template_sdf.py); off: every part on the one grid"""
 
     def __post_init__(self):
         if self.encoding not in ENCODINGS:
