@@ -102,12 +102,19 @@ def test_window_slider_screenshot_and_headless_parity(display, tmp_path, spec_fi
 
         # screenshot button -> PNG of the view, equal to what the window shows
         sx0, sy0, sx1, sy1 = moved["rects"]["screenshot"]
-        _xdo(env, "mousemove", "--window", wid, int((sx0 + sx1) / 2), int((sy0 + sy1) / 2))
-        time.sleep(0.3)
-        _xdo(env, "mousedown", "1")  # a human-speed click: press and release in different frames
-        time.sleep(0.3)
-        _xdo(env, "mouseup", "1")
-        shot_status = _status(status, lambda d: d["last_screenshot"] is not None)
+        shot_status = None
+        for _ in range(3):  # a click was lost once in CI (a clean machine, ~8 fps); a user clicks again
+            _xdo(env, "mousemove", "--window", wid, int((sx0 + sx1) / 2), int((sy0 + sy1) / 2))
+            time.sleep(0.3)
+            _xdo(env, "mousedown", "1")  # a human-speed click: press and release in different frames
+            time.sleep(0.3)
+            _xdo(env, "mouseup", "1")
+            try:
+                shot_status = _status(status, lambda d: d["last_screenshot"] is not None, timeout=20.0)
+                break
+            except AssertionError:
+                continue
+        assert shot_status is not None, "the screenshot button did not answer three clicks"
         shot = np.asarray(Image.open(shot_status["last_screenshot"]).convert("RGB"))
         assert shot.shape == (H, moved["view_size"][0], 3)
         np.testing.assert_array_equal(_screen(env)[:H, PANEL_WIDTH:W], shot)
