@@ -103,19 +103,19 @@ def bake_parts(vertices: Tensor, faces: Tensor, lo: np.ndarray, hi: np.ndarray, 
     where an eyeball leaves the skin over a cell, and the eyelid margins' normals with it.
     small parts: (grids [P, r, r, r], lo [P, 3], hi [P, 3]), every part at the largest resolution r."""
     main_cell = float(((hi - lo) / (resolution - 1)).max())
-    big, small = [], []
+    big, small = [], []  # faces of the large parts; (own vertices, local faces) of the small ones
     for idx in mesh_components(faces.cpu().numpy()):
-        part = faces[idx]
-        verts = vertices[torch.unique(part)].double().cpu().numpy()
-        narrow = float((verts.max(0) - verts.min(0)).max()) < SMALL_PART * float((hi - lo).max())
-        (small if narrow and big else big).append(part)  # the largest part always goes on the main grid
+        v, local, _ = _own_part(vertices, faces[idx])
+        extent = float((v.max(0).values - v.min(0).values).max())
+        if big and extent < SMALL_PART * float((hi - lo).max()):  # the largest part is always on the main grid
+            small.append((v, local))
+        else:
+            big.append(faces[idx])
     main = bake_union(vertices, torch.cat(big), lo, hi, resolution, n_dense)
-    boxes = [small_part_box(vertices[torch.unique(f)].double().cpu().numpy(), main_cell) for f in small]
+    boxes = [small_part_box(v.double().cpu().numpy(), main_cell) for v, _ in small]
     res = max((r for _, _, r in boxes), default=2)
-    grids = []
-    for f, (plo, phi, _) in zip(small, boxes):
-        v, local, _ = _own_part(vertices, f)
-        grids.append(bake_signed_distance(TemplateSurface(v, local, 20_000), plo, phi, res))
+    grids = [bake_signed_distance(TemplateSurface(v, local, 20_000), plo, phi, res)
+             for (v, local), (plo, phi, _) in zip(small, boxes)]
     stack = lambda xs, shape: torch.stack(xs) if xs else torch.zeros(shape)  # noqa: E731
     return main, (stack(grids, (0, res, res, res)), stack([torch.from_numpy(b[0]) for b in boxes], (0, 3)).float(),
                   stack([torch.from_numpy(b[1]) for b in boxes], (0, 3)).float())

@@ -62,9 +62,9 @@ def parameter_groups(module, table_lr_factor: float = TABLE_LR_FACTOR, shading_l
     tables = {id(p) for m in module.modules() if hasattr(m, "table_parameters") for p in m.table_parameters()}
     lights = {id(p) for m in module.modules() if isinstance(m, SHShading) for p in m.parameters()}
     geometry = getattr(module, "geometry", None)
-    shape = {id(p) for p in geometry.parameters()} - tables if isinstance(geometry, torch.nn.Module) else set()
-    if geometry_lr_factor == 1.0:
-        shape = set()  # one group with the rest, in the order checkpoints from before the factor hold
+    # at 1x the geometry stays in the base group, in the order optimiser states saved before the factor hold
+    separate = isinstance(geometry, torch.nn.Module) and geometry_lr_factor != 1.0
+    shape = {id(p) for p in geometry.parameters()} - tables if separate else set()
     params = [p for p in module.parameters() if p.requires_grad]
     groups = [{"params": [p for p in params if id(p) not in tables | lights | shape], "lr_factor": 1.0},
               {"params": [p for p in params if id(p) in shape], "lr_factor": float(geometry_lr_factor)},
