@@ -7,6 +7,7 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, field
 
 from ..errors import ImavatarError, check_choices, check_options, choice
+from .template_prior import PRIOR_SAMPLINGS
 
 ENCODINGS = ("frequency", "hashgrid")  # GeometryConfig.encoding
 
@@ -49,6 +50,9 @@ class GeometryConfig:
     template_sdf_parts: bool = False
     """the template's small closed parts (the eyeballs) on finer grids of their own, the sdf being
     the minimum when queried (fields/template_sdf.py); off: every part on the one grid"""
+    template_sdf_smooth: int = 0
+    """levels of Loop subdivision of the template before its sdf is baked (0: its flat facets, whose
+    normals are a few degrees off the smooth shading normals a renderer and a real face show)"""
     residual_scale: float = 1.0
     """with the template sdf: the network's sdf is scaled by this before the template's is added,
     so below 1 the surface moves slower than the features the texture reads"""
@@ -69,6 +73,10 @@ class DeformationConfig:
     template_prior: int = 0
     """grid resolution of the template's E, P, W added to the learned ones (0 = none: the
     network alone, as in the paper)"""
+    prior_sampling: str = choice("vertex", PRIOR_SAMPLINGS)
+    """how the prior grid's nodes take the template's values: 'vertex' the nearest vertex (what
+    checkpoints written before this choice used), 'surface' the nearest surface point
+    (fields/template_prior.py)"""
 
 
 @dataclass

@@ -1,12 +1,20 @@
 """The morphable template's E, P, W as a continuous field of the canonical point.
 
-A grid over the canonical template's bounding box stores, at every node, the index of
-its nearest template vertex; a point's fields are the trilinear blend of its eight
-surrounding nodes' vertex values. The blend is continuous in x (so root finding and the
-Jacobian of w(x_c) see no jumps) and costs eight gathers per point, and the grid holds
-one integer per node instead of the 263 values of every node. The deformation field adds
-its learned output to this prior: an untrained field deforms exactly as the template
-does near its surface, which is where the FLAME pseudo-GT (Eq. 13) would pull it anyway.
+A grid over the canonical template's bounding box stores, at every node, where its values come
+from on the template, and a point's fields are the trilinear blend of its eight surrounding
+nodes' values. The blend is continuous in x (so root finding and the Jacobian of w(x_c) see no
+jumps), and the grid holds a few integers and weights per node instead of the 263 values of
+every node. The deformation field adds its learned output to this prior: an untrained field
+deforms exactly as the template does near its surface, which is where the FLAME pseudo-GT
+(Eq. 13) would pull it anyway.
+
+Two samplings of the template at a node (DeformationConfig.prior_sampling):
+  - "vertex": the nearest template vertex (8 gathers per point). A node's value jumps as its
+    nearest vertex changes, up to an edge length away, and the Jacobian of the blend carries the
+    jumps into the deformed normals (a speckle of a few degrees over the face, scales on the neck;
+    a finer grid makes it worse: 4.07 deg at 128^3 against 3.63 at 64^3 untrained on plain data);
+  - "surface": the template's own barycentric interpolation at the node's nearest surface point
+    (24 gathers per point): the field varies along the surface as the mesh does, the speckle goes.
 """
 from __future__ import annotations
 
@@ -34,6 +42,29 @@ def grid_nearest_vertex(verts: np.ndarray, lo: np.ndarray, hi: np.ndarray, resol
     return idx.reshape(resolution, resolution, resolution)
 
 
+def grid_nearest_surface(verts: np.ndarray, faces: np.ndarray, lo: np.ndarray, hi: np.ndarray, resolution: int,
+                         n_samples: int = 200_000, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """The template's barycentric coordinates at the nearest surface point of every node of the grid:
+    verts [V, 3], faces [F, 3] -> vertex ids [R^3, 3] and weights [R^3, 3] (rows sum to 1).
+
+    The nearest point is the nearest of n_samples area-uniform samples (spacing ~0.5 mm on a FLAME
+    head): exact enough for a node, and one tree query for the whole grid."""
+    from scipy.spatial import cKDTree
+
+    rng = np.random.default_rng(seed)
+    tri = verts[faces]  # [F, 3, 3]
+    area = np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=-1)
+    face = rng.choice(len(faces), n_samples, p=area / area.sum())
+    r = rng.random((n_samples, 2))
+    s = np.sqrt(r[:, 0])
+    bary = np.stack([1 - s, s * (1 - r[:, 1]), s * r[:, 1]], -1)  # uniform over each triangle
+    points = np.einsum("nk,nkd->nd", bary, tri[face])
+    axes = [np.linspace(lo[d], hi[d], resolution) for d in range(3)]
+    nodes = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
+    _, idx = cKDTree(points).query(nodes, workers=-1)
+    return faces[face[idx]], bary[idx]
+
+
 def trilinear_corners(x: Tensor, lo: Tensor, hi: Tensor, resolution: int) -> tuple[Tensor, Tensor]:
     """x: [N, 3] -> flat node indices [N, 8] and trilinear weights [N, 8] (points outside are clamped)."""
     u = ((x - lo) / (hi - lo)).clamp(0, 1) * (resolution - 1)
@@ -46,17 +77,31 @@ def trilinear_corners(x: Tensor, lo: Tensor, hi: Tensor, resolution: int) -> tup
     return flat, w
 
 
-class TemplatePrior(nn.Module):
-    """bases: [V, 86, 3] E then P of the template, weights: [V, 5], verts: [V, 3] canonical vertices."""
+PRIOR_SAMPLINGS = ("vertex", "surface")
 
-    def __init__(self, bases: Tensor, weights: Tensor, verts: Tensor, resolution: int = 64, pad: float = PAD):
+
+class TemplatePrior(nn.Module):
+    """bases: [V, 86, 3] E then P of the template, weights: [V, 5], verts: [V, 3] canonical vertices,
+    faces: [F, 3] (needed by sampling "surface")."""
+
+    def __init__(self, bases: Tensor, weights: Tensor, verts: Tensor, resolution: int = 64, pad: float = PAD,
+                 faces: Tensor | None = None, sampling: str = "vertex"):
         super().__init__()
         v = verts.detach().cpu().double().numpy()
         lo, hi = template_box(v, pad)
         self.resolution = int(resolution)
-        nearest = grid_nearest_vertex(v, lo, hi, self.resolution).reshape(-1)
+        R3 = self.resolution ** 3
+        if sampling == "surface":
+            if faces is None:
+                raise ValueError("TemplatePrior: sampling 'surface' needs the template's faces")
+            vid, bary = grid_nearest_surface(v, faces.cpu().numpy(), lo, hi, self.resolution)
+        elif sampling == "vertex":
+            vid, bary = grid_nearest_vertex(v, lo, hi, self.resolution).reshape(R3, 1), np.ones((R3, 1))
+        else:
+            raise ValueError(f"TemplatePrior: sampling must be one of {PRIOR_SAMPLINGS}, got {sampling!r}")
         # derived from the head at construction, so not part of the state dict (checkpoints hold the head)
-        self.register_buffer("node_vertex", torch.from_numpy(nearest).long(), persistent=False)  # [R^3]
+        self.register_buffer("node_vertex", torch.from_numpy(vid).long(), persistent=False)  # [R^3, k]
+        self.register_buffer("node_weight", torch.from_numpy(bary).float(), persistent=False)  # [R^3, k]
         self.register_buffer("lo", torch.tensor(lo, dtype=torch.float32), persistent=False)
         self.register_buffer("hi", torch.tensor(hi, dtype=torch.float32), persistent=False)
         self.register_buffer("bases", bases.detach().float().clone(), persistent=False)  # [V, 86, 3]
@@ -66,14 +111,18 @@ class TemplatePrior(nn.Module):
         self.register_buffer("weights", weights.detach().float().clone(), persistent=False)  # [V, 5]
 
     @classmethod
-    def from_head(cls, head, resolution: int = 64) -> "TemplatePrior":
+    def from_head(cls, head, resolution: int = 64, sampling: str = "vertex") -> "TemplatePrior":
         with torch.no_grad():
             verts = head.canonical_mesh()
-        return cls(torch.cat([head.expr_dirs, head.pose_dirs], 1), head.weights, verts, resolution)
+        return cls(torch.cat([head.expr_dirs, head.pose_dirs], 1), head.weights, verts, resolution,
+                   faces=head.faces, sampling=sampling)
 
     def _corners(self, x: Tensor) -> tuple[Tensor, Tensor]:
+        """x: [N, 3] -> template vertex ids [N, 8k] and their blend weights [N, 8k] (k vertices per node)."""
         flat, w = trilinear_corners(x, self.lo.to(x), self.hi.to(x), self.resolution)
-        return self.node_vertex[flat], w.to(x.dtype)  # [N, 8] vertex ids, [N, 8]
+        vid = self.node_vertex[flat]  # [N, 8, k]
+        w = w.to(x.dtype)[..., None] * self.node_weight.to(x.dtype)[flat]
+        return vid.flatten(1), w.flatten(1)
 
     def fields(self, x: Tensor) -> tuple[Tensor, Tensor]:
         """x: [N, 3] -> bases [N, 86, 3], W [N, 5]"""

@@ -121,16 +121,33 @@ def bake_parts(vertices: Tensor, faces: Tensor, lo: np.ndarray, hi: np.ndarray, 
                   stack([torch.from_numpy(b[1]) for b in boxes], (0, 3)).float())
 
 
-def bake_head(head, resolution: int, parts: bool = False) -> tuple:
-    """The head's canonical template -> grid [R, R, R], lo [3], hi [3] and, with parts, the small
-    parts' grids (bake_parts; without, every part is on the main grid). A few seconds at 128^3."""
+def loop_smoothed(vertices: Tensor, faces: Tensor, levels: int) -> tuple[Tensor, Tensor]:
+    """vertices [V, 3], faces [F, 3] -> the mesh after `levels` Loop subdivisions ([V', 3], [4^levels F, 3]).
+
+    A template's facets are flat while its renders (and the face it models) are smooth-shaded: a
+    distance baked from the facets has face normals, ~4.6 deg off the interpolated vertex normals
+    over the built-in face. Loop's limit surface is smooth and within a fraction of a millimetre of
+    the facets (it rounds convex parts slightly inwards); each part stays a part of its own."""
+    if levels <= 0:
+        return vertices, faces
+    from trimesh.remesh import subdivide_loop
+
+    v, f = subdivide_loop(vertices.detach().cpu().double().numpy(), faces.cpu().numpy(), iterations=levels)
+    return torch.from_numpy(v).to(vertices), torch.from_numpy(f).to(faces)
+
+
+def bake_head(head, resolution: int, parts: bool = False, smooth: int = 0) -> tuple:
+    """The head's canonical template (Loop-subdivided `smooth` times) -> grid [R, R, R], lo [3], hi [3]
+    and, with parts, the small parts' grids (bake_parts; without, every part is on the main grid).
+    A few seconds at 128^3. The box is the unsmoothed template's, as the deformation prior's is."""
     with torch.no_grad():
         verts = head.canonical_mesh()
     lo, hi = template_box(verts.double().cpu().numpy())
     box = torch.from_numpy(lo), torch.from_numpy(hi)
+    verts, faces = loop_smoothed(verts, head.faces, smooth)
     if not parts:
-        return (bake_union(verts, head.faces, lo, hi, resolution), *box)
-    main, small = bake_parts(verts, head.faces, lo, hi, resolution)
+        return (bake_union(verts, faces, lo, hi, resolution), *box)
+    main, small = bake_parts(verts, faces, lo, hi, resolution)
     return main, *box, small
 
 
@@ -183,8 +200,8 @@ class TemplateSDF(nn.Module):
         super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
 
     @classmethod
-    def from_head(cls, head, resolution: int = 128, parts: bool = False) -> "TemplateSDF":
-        return cls(resolution, lambda: bake_head(head, resolution, parts))
+    def from_head(cls, head, resolution: int = 128, parts: bool = False, smooth: int = 0) -> "TemplateSDF":
+        return cls(resolution, lambda: bake_head(head, resolution, parts, smooth))
 
     @torch.no_grad()
     def ensure(self) -> None:

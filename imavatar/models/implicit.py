@@ -62,10 +62,12 @@ class ImplicitAvatar(HeadDriven):
             self.config.texture, feature_dim=self.geometry.feature_dim)
         field = getattr(self.deformer, "field", None)
         if self.config.deformation.template_prior > 0 and isinstance(field, DeformationField):
-            field.attach_prior(TemplatePrior.from_head(head, self.config.deformation.template_prior))
+            field.attach_prior(TemplatePrior.from_head(head, self.config.deformation.template_prior,
+                                                       self.config.deformation.prior_sampling))
         if self.config.geometry.template_sdf > 0 and isinstance(self.geometry, GeometryField):
-            self.geometry.attach_prior(TemplateSDF.from_head(head, self.config.geometry.template_sdf,
-                                                             self.config.geometry.template_sdf_parts))
+            g = self.config.geometry
+            self.geometry.attach_prior(TemplateSDF.from_head(head, g.template_sdf, g.template_sdf_parts,
+                                                             g.template_sdf_smooth))
 
     @classmethod
     def from_preset(cls, head: MorphableHead, name: str = "cpu", latent_dim: int = 0,
@@ -103,6 +105,13 @@ class ImplicitAvatar(HeadDriven):
         (lit=False: a shaded texture's albedo)"""
         return self.texture(x_c, normal_d, cond.expression[frame].to(x_c.dtype),
                             cond.pose[frame][:, JAW].to(x_c.dtype), feature, lit=lit)
+
+    def albedo_points(self, x_c: Tensor, frame: Tensor, cond: Condition) -> Tensor:
+        """A shaded texture's albedo at canonical points x_c [M, 3] -> [M, 3] (it reads no normal)."""
+        if getattr(self.texture, "shading", None) is None:
+            raise ValueError("albedo_points: the texture is not shaded, its colour is no albedo")
+        _, feature = self.geometry_points(x_c, frame, cond)
+        return self.color_points(x_c, torch.zeros_like(x_c), feature, frame, cond, lit=False)
 
     def surface_attributes(self, x_c: Tensor, frame: Tensor, cond: Condition,
                            create_graph: bool = False, lit: bool = True) -> dict:

@@ -48,6 +48,12 @@ def eikonal_loss(grad: Tensor) -> Tensor:
     return ((grad.norm(dim=-1) - 1) ** 2).mean()
 
 
+def albedo_smoothness_loss(albedo: Tensor, jittered: Tensor) -> Tensor:
+    """Mean L1 change of the albedo between surface points and jittered copies of them (a total-variation
+    prior: it keeps edges, and leaves smooth shading to the geometry). albedo, jittered: [M, 3]"""
+    return (albedo - jittered).abs().sum(-1).mean()
+
+
 def psnr(pred: Tensor, gt: Tensor) -> Tensor:
     mse = ((pred - gt) ** 2).mean()
     return -10 * torch.log10(mse.clamp_min(1e-12))

@@ -5,6 +5,7 @@ from dataclasses import asdict, dataclass, field
 
 from ..errors import ImavatarError, check_choices, check_options, choice
 from ..fields.presets import PRESETS
+from ..fields.template_prior import PRIOR_SAMPLINGS
 from ..methods import METHODS
 from ..render.config import TracerConfig
 from ..render.renderer import TRACERS
@@ -13,7 +14,8 @@ INITS = ("template", "sphere")
 
 # options added after checkpoints were first written, with the values those runs had
 LEGACY = {"init": "sphere", "flame_distance_weight": 0.0, "lr_warmup": 0, "deformation_init": "distill",
-          "grad_clip": 0.0, "geometry_init": "fit"}
+          "grad_clip": 0.0, "geometry_init": "fit", "template_prior_sampling": "vertex", "template_sdf_smooth": 0,
+          "template_sdf_parts": False}
 DEFORMATION_INITS = ("prior", "distill")
 GEOMETRY_INITS = ("prior", "fit")
 FLAT_TRACING = ("mesh_refresh_every", "mesh_resolution")  # TracerConfig fields that configs held before `tracing`
@@ -87,10 +89,13 @@ class TrainConfig:
     sdf_residual_scale: float = 1.0
     """'prior' sdf start: the learned sdf residual is scaled by this (below 1: the surface moves
     slower than the texture's geometry features)"""
-    template_sdf_parts: bool = False
+    template_sdf_parts: bool = True
     """'prior' sdf start: the template's small parts (the eyeballs) on finer grids of their own
     (untrained 5.55 against 5.91 deg test normal error on the demo subject; trained, see
     benchmarks/README.md)"""
+    template_sdf_smooth: int = 2
+    """'prior' sdf start: Loop subdivision levels of the template before the bake, so the start has
+    smooth normals rather than the facets' (fields/template_sdf.py)"""
     init_geometry_steps: int = 600
     """Adam steps of the template fit of the sdf ('fit' only; 3-minute runs: 21.4 dB test face PSNR
     after 600 steps against 19.8 after 200)"""
@@ -100,6 +105,10 @@ class TrainConfig:
     template deforms and learns the person's difference; 'distill' fits the network alone to them"""
     template_prior_resolution: int = 64
     """grid resolution of the 'prior' deformation start"""
+    template_prior_sampling: str = choice("surface", PRIOR_SAMPLINGS)
+    """'prior' deformation start: a grid node takes the template's values at its nearest surface
+    point ('surface') or nearest vertex ('vertex', whose jumps speckle the deformed normals:
+    untrained 3.63 against 4.41 deg test normal error on plain builtin:0 data)"""
     init_deformation_steps: int = 150
     """Adam steps distilling the template's E, P, W into the deformation field ('distill' only)"""
     table_lr_factor: float = 10.0
@@ -116,6 +125,14 @@ class TrainConfig:
     """IDR's eikonal regulariser on random canonical points"""
     eikonal_points: int = 512
     """random canonical points per step for the eikonal term"""
+    albedo_smoothness_weight: float = 0.0
+    """shaded textures: weight of an L1 penalty on the albedo's change between a traced surface point
+    and a point jittered around it (intrinsic images' prior: shading varies where the geometry does,
+    so what the albedo does not take must come from the normals) (0 = off)"""
+    albedo_smoothness_points: int = 256
+    """traced surface points per step for the albedo smoothness term"""
+    albedo_smoothness_radius: float = 0.01
+    """standard deviation (scaled units; 2.5 mm on a FLAME head) of the albedo smoothness jitter"""
     tracer: str = choice("fast", TRACERS)
     """'fast' (mesh-seeded correspondences) or 'dense' (the reference ray marcher); nerface volume-renders"""
     tracing: TracerConfig = field(default_factory=lambda: TracerConfig(mesh_refresh_every=100))

@@ -97,9 +97,11 @@ class Trainer:
             fields = preset(cfg.preset, cfg.latent_dim)
             if cfg.init == "template" and cfg.deformation_init == "prior":
                 fields.deformation.template_prior = cfg.template_prior_resolution
+                fields.deformation.prior_sampling = cfg.template_prior_sampling
             if cfg.init == "template" and cfg.geometry_init == "prior":
                 fields.geometry.template_sdf = cfg.template_sdf_resolution
                 fields.geometry.template_sdf_parts = cfg.template_sdf_parts
+                fields.geometry.template_sdf_smooth = cfg.template_sdf_smooth
                 fields.geometry.residual_scale = cfg.sdf_residual_scale
         self.avatar = build_avatar(self.spec, cfg.preset, device=self.device, method=cfg.method, fields=fields)
         # methods that always carry a per-frame code (NerFACE) say how long it is
@@ -225,7 +227,9 @@ class Trainer:
         rays = Rays.from_pixels(rb.uv[None].to(dev), world_mat, item["K"][None].to(dev), (H, W))
         return rb, cond, rays
 
-    def losses(self, rb, out, generator: torch.Generator) -> dict:
+    def losses(self, rb, out, generator: torch.Generator, cond=None) -> dict:
+        """The batch's loss terms and their total; cond (the frame's Condition) is needed by the albedo
+        smoothness term only, which is skipped without it."""
         cfg, dev = self.cfg, self.device
         hit, gt_rgb, gt_mask = out.hit[0], rb.rgb.to(dev), rb.mask.to(dev)
         inside = hit & gt_mask
@@ -234,7 +238,7 @@ class Trainer:
             terms = own(out, gt_rgb, gt_mask, cfg)
             total = terms.pop("total") * hit.shape[0] / cfg.rays  # this rank's share of the batch
         else:
-            terms, total = self._surface_losses(out, gt_rgb, gt_mask, generator)
+            terms, total = self._surface_losses(out, gt_rgb, gt_mask, generator, cond)
         if self.step in self._nan_steps:
             total = total * float("nan")
         terms["total"] = total
@@ -243,7 +247,7 @@ class Trainer:
             terms["hit_iou"] = (hit & gt_mask).sum() / (hit | gt_mask).sum().clamp_min(1)
         return terms
 
-    def _surface_losses(self, out, gt_rgb, gt_mask, generator: torch.Generator) -> tuple[dict, torch.Tensor]:
+    def _surface_losses(self, out, gt_rgb, gt_mask, generator: torch.Generator, cond=None) -> tuple[dict, torch.Tensor]:
         """Eq. 11-14 (+ the authors' FLAME distance, eikonal and volume skinning-weight terms) -> terms, total"""
         cfg, dev = self.cfg, self.device
         hit = out.hit[0]
@@ -269,6 +273,17 @@ class Trainer:
             weight = L.milestone_weight(cfg.flame_distance_weight, cfg.flame_distance_decay, cfg.flame_distance_every,
                                         self.step)
             total = total + weight * terms["flame_distance"] * ray_share
+        if (cfg.albedo_smoothness_weight > 0 and cond is not None
+                and getattr(self.avatar.texture, "shading", None) is not None):
+            x = out.x_c[0][inside].detach()  # the prior shapes the albedo, it does not move the points
+            pick = torch.randperm(x.shape[0], generator=generator)[:cfg.albedo_smoothness_points].to(dev)
+            if len(pick):
+                x = x[pick]
+                jitter = torch.randn(x.shape, generator=generator, dtype=x.dtype).to(dev) * cfg.albedo_smoothness_radius
+                frame = torch.zeros(2 * len(x), dtype=torch.long, device=dev)  # a batch is one frame
+                a = self.avatar.albedo_points(torch.cat([x, x + jitter]), frame, cond)
+                terms["albedo_smoothness"] = L.albedo_smoothness_loss(*a.chunk(2))
+                total = total + cfg.albedo_smoothness_weight * terms["albedo_smoothness"] * ray_share
         if cfg.eikonal_weight > 0:
             r = self.renderer.config.bounding_radius
             pts = (torch.rand(cfg.eikonal_points, 3, generator=generator) * 2 - 1).to(dev) * r
@@ -293,7 +308,7 @@ class Trainer:
         out = self.renderer(rays, cond)
         # ranks see different rays: refresh the coarse mesh early only together
         self.renderer.mesh_stale = not self.dist.all_true(not self.renderer.mesh_stale)
-        terms = self.losses(rb, out, generator)
+        terms = self.losses(rb, out, generator, cond)
         self.optimizer.zero_grad(set_to_none=True)
         terms["total"].backward()
         params = self.trainable_parameters()

@@ -76,3 +76,60 @@ def test_prior_offset_is_continuous_and_its_gradient_matches_finite_differences(
 def test_prior_adds_no_state_so_checkpoints_keep_their_keys(head, field):
     plain = DeformationField(DeformationConfig(n_layers=2, hidden=32))
     assert list(field.state_dict()) == list(plain.state_dict())
+
+
+def _plane(n: int = 9):
+    """A square of (n-1)^2 x 2 triangles in z = 0 over [-0.5, 0.5]^2 -> vertices [n^2, 3], faces [F, 3]."""
+    u = torch.linspace(-0.5, 0.5, n)
+    verts = torch.stack([*torch.meshgrid(u, u, indexing="ij"), torch.zeros(n, n)], -1).reshape(-1, 3)
+    i = torch.arange(n - 1)
+    a = (i[:, None] * n + i[None, :]).reshape(-1)
+    faces = torch.cat([torch.stack([a, a + n, a + 1], -1), torch.stack([a + 1, a + n, a + n + 1], -1)])
+    return verts, faces
+
+
+@pytest.mark.parametrize("sampling", ["vertex", "surface"])
+def test_a_tangential_linear_field_is_reproduced_by_surface_sampling_only(sampling):
+    # E_0 = (x, 0, 0) on a plane: the mesh interpolates it exactly, so a prior that samples the
+    # surface must too (to its sample spacing); the nearest vertex is up to half a diagonal away
+    verts, faces = _plane()
+    bases = torch.zeros(len(verts), 86, 3)
+    bases[:, 0, 0] = verts[:, 0]
+    W = torch.zeros(len(verts), 5)
+    W[:, 0] = 1
+    prior = TemplatePrior(bases, W, verts, resolution=40, faces=faces, sampling=sampling)
+    torch.manual_seed(0)
+    x = torch.rand(500, 3) * torch.tensor([0.8, 0.8, 0.02]) - torch.tensor([0.4, 0.4, 0.01])
+    x.requires_grad_(True)
+    b, w = prior.fields(x)
+    err = (b[:, 0, 0] - x[:, 0]).abs().detach()
+    slope = torch.autograd.grad(b[:, 0, 0].sum(), x)[0][:, 0]  # the field's tangential derivative: 1
+    assert torch.allclose(w.sum(-1), torch.ones(500), atol=1e-5)
+    if sampling == "surface":
+        assert float(err.max()) < 0.01 and float((slope - 1).abs().mean()) < 0.1
+    else:  # edges 0.125 long: steps of up to half an edge, slopes that jump between 0 and ~3
+        assert float(err.max()) > 0.03 and float((slope - 1).abs().mean()) > 0.5
+
+
+def test_surface_sampling_varies_along_the_template_as_its_interpolation_does(head):
+    # the change of the head's E, P, W between two points of one canonical face (what the Jacobian,
+    # and so the deformed normals, see), against the mesh's own barycentric interpolation (relative
+    # squared error, measured at 64^3: vertex 0.17 / 0.26 / 0.32, surface 0.13 / 0.04 / 0.21)
+    from imavatar.morphable.template_surface import TemplateSurface
+
+    surface = TemplateSurface.from_head(head, n_dense=20_000)
+    gen = torch.Generator().manual_seed(3)
+    _, _, face, b1 = surface.sample(4000, gen)
+    b2 = torch.distributions.Dirichlet(torch.ones(3)).sample((4000,))
+    ends = [surface.interpolate(surface.vertices, face, b) for b in (b1, b2)]
+    truth = [surface.interpolate(v, face, b2) - surface.interpolate(v, face, b1)
+             for v in (head.expr_dirs, head.pose_dirs, head.weights)]
+    rel = {}
+    for sampling in ("vertex", "surface"):
+        prior = TemplatePrior.from_head(head, resolution=64, sampling=sampling)
+        with torch.no_grad():
+            (b_1, w_1), (b_2, w_2) = (prior.fields(p.float()) for p in ends)
+        pred = (b_2[:, :50] - b_1[:, :50], b_2[:, 50:] - b_1[:, 50:], w_2 - w_1)
+        rel[sampling] = [float((p - t).pow(2).mean() / t.pow(2).mean()) for p, t in zip(pred, truth)]
+    assert all(s < v for s, v in zip(rel["surface"], rel["vertex"]))
+    assert sum(rel["surface"]) < 0.7 * sum(rel["vertex"])

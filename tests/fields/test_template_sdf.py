@@ -9,7 +9,8 @@ import trimesh
 from imavatar.fields.geometry import GeometryField
 from imavatar.fields.presets import GeometryConfig
 from imavatar.fields.template_prior import template_box
-from imavatar.fields.template_sdf import TemplateSDF, bake_parts, bake_signed_distance, bake_union, mesh_components
+from imavatar.fields.template_sdf import (TemplateSDF, bake_parts, bake_signed_distance, bake_union, loop_smoothed,
+                                        mesh_components)
 from imavatar.morphable.head import MorphableHead
 from imavatar.morphable.subject import resolve_subject
 from imavatar.morphable.template_surface import TemplateSurface
@@ -183,3 +184,26 @@ def test_the_heads_grid_reproduces_its_canonical_surface(parts):
     # measured at 96^3 (66 of 3000 samples hidden): |f| mean 2.1e-4 scaled units, normal error 3.4 deg,
     # 3.3 with the eyeballs on their own 41^3 grids
     assert float(f.detach().abs().mean()) < 3e-4 and float(angle.mean()) < 4.5
+
+
+def test_loop_smoothing_gives_a_faceted_template_smooth_normals_near_its_surface():
+    # a coarse icosphere (edges ~0.1, as the head's facets are ~4x its grid cell here too): baked as
+    # is, the field's normals are its facets'; after two Loop levels they follow the sphere
+    mesh = trimesh.creation.icosphere(subdivisions=2, radius=RADIUS)
+    verts, faces = torch.tensor(mesh.vertices, dtype=torch.float32), torch.tensor(mesh.faces)
+    lo, hi = template_box(verts.double().numpy())
+    d = torch.nn.functional.normalize(torch.randn(3000, 3, generator=torch.Generator().manual_seed(4)), dim=-1)
+    err, offset = {}, {}
+    for levels in (0, 2):
+        v, f = loop_smoothed(verts, faces, levels)
+        assert len(f) == len(faces) * 4 ** levels
+        grid = bake_union(v, f, lo, hi, 64, n_dense=60_000)
+        sdf = TemplateSDF(64, lambda g=grid: (g, torch.from_numpy(lo), torch.from_numpy(hi)))
+        x = (RADIUS * d).requires_grad_(True)
+        value = sdf(x)
+        grad, = torch.autograd.grad(value.sum(), x)
+        err[levels] = float(torch.rad2deg(torch.acos(torch.nn.functional.cosine_similarity(grad, d, -1).clamp(-1, 1))).mean())
+        offset[levels] = float(value.detach().abs().mean())
+    # measured: 0 levels 3.9 deg, 2 levels 0.9 deg; the Loop surface lies 0.009 inside the vertices' sphere
+    assert err[2] < 0.4 * err[0]
+    assert offset[2] < 0.1 * float((verts[faces[:, 0]] - verts[faces[:, 1]]).norm(dim=-1).mean())

@@ -3,6 +3,7 @@ and every init option trains, resumes and evaluates."""
 import pytest
 import torch
 
+from imavatar.fields.presets import FieldsConfig, preset
 from imavatar.morphable.head import MorphableHead
 from imavatar.morphable.subject import resolve_subject
 from imavatar.models import ImplicitAvatar
@@ -117,12 +118,19 @@ def test_sphere_init_keeps_the_papers_start(tiny_dataset, tmp_path):
 
 def test_checkpoints_without_the_new_options_keep_their_old_behaviour():
     old = TrainConfig().to_dict()
-    for key in ("init", "flame_distance_weight", "lr_warmup", "deformation_init", "grad_clip", "geometry_init"):
+    for key in ("init", "flame_distance_weight", "lr_warmup", "deformation_init", "grad_clip", "geometry_init",
+                "template_prior_sampling", "template_sdf_smooth", "template_sdf_parts"):
         old.pop(key)
     cfg = TrainConfig.from_dict(old)
     assert (cfg.init, cfg.flame_distance_weight, cfg.lr_warmup, cfg.deformation_init, cfg.grad_clip,
-            cfg.geometry_init) == ("sphere", 0.0, 0, "distill", 0.0, "fit")
+            cfg.geometry_init, cfg.template_prior_sampling, cfg.template_sdf_smooth, cfg.template_sdf_parts) == (
+        "sphere", 0.0, 0, "distill", 0.0, "fit", "vertex", 0, False)
     assert TrainConfig.from_dict(TrainConfig().to_dict()) == TrainConfig()
+    # the architecture a checkpoint stored before the prior's sampling was a choice: nearest vertices
+    stored = preset("cpu").to_dict()
+    del stored["deformation"]["prior_sampling"], stored["geometry"]["template_sdf_smooth"]
+    old_fields = FieldsConfig.from_dict(stored)
+    assert old_fields.deformation.prior_sampling == "vertex" and old_fields.geometry.template_sdf_smooth == 0
 
 
 def test_flat_configs_map_to_the_nested_tracer_settings():
