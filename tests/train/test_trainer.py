@@ -159,3 +159,28 @@ def test_gradient_clipping_bounds_the_step_and_logs_the_norm_before_it(tiny_data
     clipped = float(torch.sqrt(sum((g.double() ** 2).sum() for g in grads)))
     assert scalars["grad_norm"] > 1e-3  # what the loss asked for, logged to spot spikes
     assert clipped == pytest.approx(1e-3, rel=1e-3)  # what the optimiser was given
+
+
+def test_the_albedo_smoothness_term_penalises_the_albedos_change_and_reaches_the_texture_only(tiny_dataset,
+                                                                                              tmp_path):
+    from imavatar.models import losses as L
+
+    a = torch.rand(50, 3)
+    assert float(L.albedo_smoothness_loss(a, a)) == 0.0
+    assert float(L.albedo_smoothness_loss(a, a + torch.tensor([0.1, -0.2, 0.0]))) == pytest.approx(0.3, rel=1e-5)
+    trainer = Trainer(tiny_dataset, tmp_path / "run", tiny_config(albedo_smoothness_weight=1.0), progress=False)
+    assert trainer.avatar.texture.shading is not None  # the cpu preset's texture is shaded
+    generator = torch.Generator().manual_seed(3)
+    rb, cond, rays = trainer._batch(generator)
+    out = trainer.renderer(rays, cond)
+    terms = trainer.losses(rb, out, torch.Generator().manual_seed(4), cond)
+    assert float(terms["albedo_smoothness"].detach()) > 0
+    trainer.optimizer.zero_grad(set_to_none=True)
+    terms["albedo_smoothness"].backward()
+    texture_grad = sum(float(p.grad.abs().sum()) for p in trainer.avatar.texture.mlp.parameters() if p.grad is not None)
+    assert texture_grad > 0
+    deformer = [p.grad for p in trainer.avatar.deformer.parameters()]
+    assert all(g is None or float(g.abs().sum()) == 0 for g in deformer)  # the points are not moved
+    assert "albedo_smoothness" in trainer.run(iters=2)
+    off = Trainer(tiny_dataset, tmp_path / "off", tiny_config(), progress=False)
+    assert "albedo_smoothness" not in off.losses(rb, off.renderer(rays, cond), torch.Generator().manual_seed(4), cond)
