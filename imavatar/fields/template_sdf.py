@@ -11,7 +11,9 @@ avatar scores 5.9 deg on the detailed demo subject's test split at 128^3, the te
 growing away from the head. Optionally (`parts`) small closed parts (the eyeballs) get finer
 grids of their own and the field is their minimum at query time, so the crease where they leave
 the skin stays sharp: untrained 5.55 deg, the eyelid margins' normals no longer blended over a
-cell (training gives most of that back: benchmarks/README.md).
+cell. Optionally (`smooth`) the template is Loop-subdivided before the bake, so the field has the
+smooth normals the template's renders show rather than its facets' (with both and the deformation
+prior sampled on the surface, untrained 5.31 deg; benchmarks/README.md).
 
 Node values are exact near the surface (the signed distance to the tangent plane of the
 nearest of 200k surface samples, which is the surface's distance within the sample spacing)

@@ -170,6 +170,10 @@ class TrainConfig:
             raise ImavatarError(f"--template-prior-resolution must be >= 2, got {self.template_prior_resolution}")
         if self.resolution < 0:
             raise ImavatarError(f"--resolution must be >= 1 (or 0 for the dataset's), got {self.resolution}")
+        if not 0 <= self.template_sdf_smooth <= 3:  # each level has 4x the faces: 3 is ~440k on the built-in head
+            raise ImavatarError(f"--template-sdf-smooth must be 0-3 Loop levels, got {self.template_sdf_smooth}")
+        if self.albedo_smoothness_weight < 0:
+            raise ImavatarError(f"--albedo-smoothness-weight must be >= 0 (0 = off), got {self.albedo_smoothness_weight}")
         for name in ("init_geometry_steps", "init_deformation_steps", "lr_warmup"):
             if getattr(self, name) < 0:
                 raise ImavatarError(f"--{name.replace('_', '-')} must be >= 0, got {getattr(self, name)}")
@@ -178,14 +182,16 @@ class TrainConfig:
                                 f"{self.flame_distance_weight} and {self.flame_distance_decay}")
         for name, value in (("rays", self.rays), ("val_every", self.val_every), ("ckpt_every", self.ckpt_every),
                             ("mesh_refresh_every", self.tracing.mesh_refresh_every),
-                            ("flame_distance_every", self.flame_distance_every)):
+                            ("flame_distance_every", self.flame_distance_every),
+                            ("albedo_smoothness_points", self.albedo_smoothness_points)):
             if value < 1:
                 raise ImavatarError(f"--{name.replace('_', '-')} must be >= 1, got {value}")
         if self.grad_clip < 0:
             raise ImavatarError(f"--grad-clip must be >= 0 (0 = off), got {self.grad_clip}")
         for name, value in (("table_lr_factor", self.table_lr_factor), ("shading_lr_factor", self.shading_lr_factor),
                             ("geometry_lr_factor", self.geometry_lr_factor),
-                            ("sdf_residual_scale", self.sdf_residual_scale)):
+                            ("sdf_residual_scale", self.sdf_residual_scale),
+                            ("albedo_smoothness_radius", self.albedo_smoothness_radius)):
             if not value > 0:
                 raise ImavatarError(f"--{name.replace('_', '-')} must be positive, got {value}")
         if not self.lr > 0:

@@ -157,7 +157,12 @@ def test_bad_init_is_one_clear_line():
                                          (dict(geometry_init="mesh"), "--geometry-init must be one of"),
                                          (dict(template_sdf_resolution=1), "--template-sdf-resolution"),
                                          (dict(geometry_lr_factor=0.0), "--geometry-lr-factor must be positive"),
-                                         (dict(sdf_residual_scale=-1.0), "--sdf-residual-scale must be positive")])
+                                         (dict(sdf_residual_scale=-1.0), "--sdf-residual-scale must be positive"),
+                                         (dict(template_sdf_smooth=5), "--template-sdf-smooth must be 0-3"),
+                                         (dict(template_prior_sampling="node"), "--template-prior-sampling must be"),
+                                         (dict(albedo_smoothness_weight=-1.0), "--albedo-smoothness-weight"),
+                                         (dict(albedo_smoothness_points=0), "--albedo-smoothness-points must be >= 1"),
+                                         (dict(albedo_smoothness_radius=0.0), "--albedo-smoothness-radius must be")])
 def test_bad_deformation_start_is_one_clear_line(kw, message):
     from imavatar.errors import ImavatarError
 
