@@ -24,6 +24,7 @@ from torch import Tensor, nn
 
 CORNERS = torch.tensor([[i, j, k] for i in (0, 1) for j in (0, 1) for k in (0, 1)])  # [8, 3]
 PAD = 0.1  # a template's grid box is its bounds grown by this fraction of their size
+BAND_CELLS = 4.0  # "surface" sampling: nodes within this many cells of the surface take its interpolation
 
 
 def template_box(vertices: np.ndarray, pad: float = PAD) -> tuple[np.ndarray, np.ndarray]:
@@ -48,7 +49,9 @@ def grid_nearest_surface(verts: np.ndarray, faces: np.ndarray, lo: np.ndarray, h
     verts [V, 3], faces [F, 3] -> vertex ids [R^3, 3] and weights [R^3, 3] (rows sum to 1).
 
     The nearest point is the nearest of n_samples area-uniform samples (spacing ~0.5 mm on a FLAME
-    head): exact enough for a node, and one tree query for the whole grid."""
+    head): exact enough for a node. Nodes farther than BAND_CELLS cells from every sample take their
+    nearest vertex instead: far from the surface the values only need to be continuous, and the
+    dense tree answers far queries slowly (17 s for a 64^3 grid, against 1 s with the band)."""
     from scipy.spatial import cKDTree
 
     rng = np.random.default_rng(seed)
@@ -61,8 +64,14 @@ def grid_nearest_surface(verts: np.ndarray, faces: np.ndarray, lo: np.ndarray, h
     points = np.einsum("nk,nkd->nd", bary, tri[face])
     axes = [np.linspace(lo[d], hi[d], resolution) for d in range(3)]
     nodes = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
-    _, idx = cKDTree(points).query(nodes, workers=-1)
-    return faces[face[idx]], bary[idx]
+    cell = float(((hi - lo) / (resolution - 1)).max())
+    dist, idx = cKDTree(points).query(nodes, workers=-1, distance_upper_bound=BAND_CELLS * cell)
+    far = ~np.isfinite(dist)
+    vid, weight = faces[face[np.where(far, 0, idx)]], bary[np.where(far, 0, idx)]
+    if far.any():
+        _, nearest = cKDTree(verts).query(nodes[far], workers=-1)
+        vid[far], weight[far] = nearest[:, None], np.array([1.0, 0.0, 0.0])
+    return vid, weight
 
 
 def trilinear_corners(x: Tensor, lo: Tensor, hi: Tensor, resolution: int) -> tuple[Tensor, Tensor]:

@@ -37,17 +37,51 @@ PART_CELL = 0.25  # a small part's grid cell, as a fraction of the main grid's
 PART_PAD = 0.3  # a small part's box margin, as a fraction of its size
 
 
-def bake_signed_distance(surface: TemplateSurface, lo: np.ndarray, hi: np.ndarray, resolution: int) -> Tensor:
-    """Signed distance of surface at the nodes of a resolution^3 grid over [lo, hi] -> [R, R, R] (float32)."""
+def bake_signed_distance(surface: TemplateSurface, lo: np.ndarray, hi: np.ndarray, resolution: int,
+                         coarse: TemplateSurface | None = None) -> Tensor:
+    """Signed distance of surface at the nodes of a resolution^3 grid over [lo, hi] -> [R, R, R] (float32).
+
+    Far values come from `coarse` (default: the surface itself), a mesh of the same shape with fewer
+    vertices: the nearest-vertex query over millions of nodes is what a bake spends its time on
+    (51 s of 56 on a Loop-subdivided head, 16x the vertices)."""
+    coarse = coarse or surface
     axes = [np.linspace(lo[d], hi[d], resolution) for d in range(3)]
     nodes = torch.from_numpy(np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)).to(surface.vertices)
-    d = surface.signed_distance(nodes)
+    d = coarse.signed_distance(nodes)
     cell = float(((hi - lo) / (resolution - 1)).max())
-    tri = surface.vertices[surface.faces]
+    tri = coarse.vertices[coarse.faces]
     edge = float((tri[:, 0] - tri[:, 1]).norm(dim=-1).mean())  # the coarse values are over by up to half an edge
     band = d.abs() < BAND_CELLS * cell + edge
     d[band] = surface.tangent_signed_distance(nodes[band])
-    return d.float().reshape(resolution, resolution, resolution)
+    return _majority_signs(d, band, resolution).float().reshape(resolution, resolution, resolution)
+
+
+def _majority_signs(d: Tensor, band: Tensor, resolution: int) -> Tensor:
+    """Far values [R^3] with one sign per connected region of far nodes, the majority of their nearest-vertex
+    signs. The exact band is cells thick, so no face-connected path of far nodes crosses the surface,
+    while a nearest vertex's normal can point the wrong way in a concave spot (3 of 2M nodes of the
+    built-in head, 6 cells inside its chin, read as outside: a bubble marching cubes would mesh)."""
+    from scipy import ndimage
+
+    shape = (resolution,) * 3
+    labels, n = ndimage.label((~band).reshape(shape).cpu().numpy())
+    if n == 0:
+        return d
+    votes = ndimage.sum(np.sign(d.detach().cpu().numpy().reshape(shape)), labels, index=np.arange(1, n + 1))
+    sign = np.concatenate([[0.0], np.where(np.asarray(votes) < 0, -1.0, 1.0)])[labels.reshape(-1)]
+    far = ~band
+    out = d.clone()
+    out[far] = d[far].abs() * torch.from_numpy(sign[far.cpu().numpy()]).to(d)
+    return out
+
+
+def _bake_part(vertices: Tensor, faces: Tensor, lo: np.ndarray, hi: np.ndarray, resolution: int, n_dense: int,
+               smooth: int) -> Tensor:
+    """One closed part (vertices [v, 3], faces [f, 3]), Loop-subdivided `smooth` times, on the grid -> [R, R, R]."""
+    if smooth <= 0:
+        return bake_signed_distance(TemplateSurface(vertices, faces, n_dense), lo, hi, resolution)
+    fine = TemplateSurface(*loop_smoothed(vertices, faces, smooth), n_dense)
+    return bake_signed_distance(fine, lo, hi, resolution, coarse=TemplateSurface(vertices, faces, 1000))
 
 
 def mesh_components(faces: np.ndarray) -> list[np.ndarray]:
@@ -65,16 +99,17 @@ def mesh_components(faces: np.ndarray) -> list[np.ndarray]:
 
 
 def bake_union(vertices: Tensor, faces: Tensor, lo: np.ndarray, hi: np.ndarray, resolution: int,
-               n_dense: int = 200_000) -> Tensor:
+               n_dense: int = 200_000, smooth: int = 0) -> Tensor:
     """Signed distance of a union of closed parts (vertices [V, 3], faces [F, 3]) on the grid -> [R, R, R].
 
     A template's parts pierce each other (the built-in head's eyeballs stand out of its skin), so
     the grid is the minimum of each part's own signed distance: one distance to the nearest sample
     of all parts would call the skin's inside next to an eyeball outside, a thin shell around the
-    eyes that the tracer hits and marching cubes meshes. Dense samples are shared by area."""
+    eyes that the tracer hits and marching cubes meshes. Dense samples are shared by area. Each part
+    is Loop-subdivided `smooth` times first (loop_smoothed)."""
     parts = [_own_part(vertices, faces[idx]) for idx in mesh_components(faces.cpu().numpy())]
     total = sum(area for _, _, area in parts)
-    grids = [bake_signed_distance(TemplateSurface(v, f, max(10_000, int(n_dense * area / total))), lo, hi, resolution)
+    grids = [_bake_part(v, f, lo, hi, resolution, max(10_000, int(n_dense * area / total)), smooth)
              for v, f, area in parts]
     return torch.stack(grids).amin(0)
 
@@ -96,7 +131,7 @@ def small_part_box(verts: np.ndarray, main_cell: float) -> tuple[np.ndarray, np.
 
 
 def bake_parts(vertices: Tensor, faces: Tensor, lo: np.ndarray, hi: np.ndarray, resolution: int,
-               n_dense: int = 200_000) -> tuple[Tensor, tuple]:
+               n_dense: int = 200_000, smooth: int = 0) -> tuple[Tensor, tuple]:
     """A template of closed parts -> (main grid [R, R, R] over [lo, hi], small parts).
 
     The union of the large parts (the skin) is baked on the main grid; each small part (an eyeball:
@@ -113,11 +148,10 @@ def bake_parts(vertices: Tensor, faces: Tensor, lo: np.ndarray, hi: np.ndarray, 
             small.append((v, local))
         else:
             big.append(faces[idx])
-    main = bake_union(vertices, torch.cat(big), lo, hi, resolution, n_dense)
+    main = bake_union(vertices, torch.cat(big), lo, hi, resolution, n_dense, smooth)
     boxes = [small_part_box(v.double().cpu().numpy(), main_cell) for v, _ in small]
     res = max((r for _, _, r in boxes), default=2)
-    grids = [bake_signed_distance(TemplateSurface(v, local, 20_000), plo, phi, res)
-             for (v, local), (plo, phi, _) in zip(small, boxes)]
+    grids = [_bake_part(v, local, plo, phi, res, 20_000, smooth) for (v, local), (plo, phi, _) in zip(small, boxes)]
     stack = lambda xs, shape: torch.stack(xs) if xs else torch.zeros(shape)  # noqa: E731
     return main, (stack(grids, (0, res, res, res)), stack([torch.from_numpy(b[0]) for b in boxes], (0, 3)).float(),
                   stack([torch.from_numpy(b[1]) for b in boxes], (0, 3)).float())
@@ -141,15 +175,15 @@ def loop_smoothed(vertices: Tensor, faces: Tensor, levels: int) -> tuple[Tensor,
 def bake_head(head, resolution: int, parts: bool = False, smooth: int = 0) -> tuple:
     """The head's canonical template (Loop-subdivided `smooth` times) -> grid [R, R, R], lo [3], hi [3]
     and, with parts, the small parts' grids (bake_parts; without, every part is on the main grid).
-    A few seconds at 128^3. The box is the unsmoothed template's, as the deformation prior's is."""
+    A few seconds at 128^3 (~15 s with smoothing). The box is the unsmoothed template's, as the
+    deformation prior's is."""
     with torch.no_grad():
         verts = head.canonical_mesh()
     lo, hi = template_box(verts.double().cpu().numpy())
     box = torch.from_numpy(lo), torch.from_numpy(hi)
-    verts, faces = loop_smoothed(verts, head.faces, smooth)
     if not parts:
-        return (bake_union(verts, faces, lo, hi, resolution), *box)
-    main, small = bake_parts(verts, faces, lo, hi, resolution)
+        return (bake_union(verts, head.faces, lo, hi, resolution, smooth=smooth), *box)
+    main, small = bake_parts(verts, head.faces, lo, hi, resolution, smooth=smooth)
     return main, *box, small
 
 

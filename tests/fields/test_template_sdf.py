@@ -207,3 +207,20 @@ def test_loop_smoothing_gives_a_faceted_template_smooth_normals_near_its_surface
     # measured: 0 levels 3.9 deg, 2 levels 0.9 deg; the Loop surface lies 0.009 inside the vertices' sphere
     assert err[2] < 0.4 * err[0]
     assert offset[2] < 0.1 * float((verts[faces[:, 0]] - verts[faces[:, 1]]).norm(dim=-1).mean())
+
+
+def test_far_nodes_take_the_sign_of_their_region_not_of_a_wrong_nearest_vertex():
+    # a sphere's distance on a grid with a few deep-inside and far-outside nodes given the wrong sign, as
+    # a nearest vertex's normal gives in a concave spot: each far region keeps one sign, its majority's
+    from imavatar.fields.template_sdf import _majority_signs
+
+    R = 32
+    axes = torch.linspace(-1, 1, R)
+    nodes = torch.stack(torch.meshgrid(axes, axes, axes, indexing="ij"), -1).reshape(-1, 3)
+    exact = nodes.norm(dim=-1) - 0.6
+    band = exact.abs() < 3 * (2 / (R - 1))
+    wrong = exact.clone()
+    deep, far_out = torch.nonzero(exact < -0.4).flatten()[:5], torch.nonzero(exact > 0.6).flatten()[:5]
+    wrong[deep], wrong[far_out] = -wrong[deep], -wrong[far_out]
+    fixed = _majority_signs(wrong, band, R)
+    assert torch.equal(fixed, exact)
