@@ -38,12 +38,13 @@ PART_PAD = 0.3  # a small part's box margin, as a fraction of its size
 
 
 def bake_signed_distance(surface: TemplateSurface, lo: np.ndarray, hi: np.ndarray, resolution: int,
-                         coarse: TemplateSurface | None = None) -> Tensor:
+                         coarse: TemplateSurface | None = None, region_signs: bool = False) -> Tensor:
     """Signed distance of surface at the nodes of a resolution^3 grid over [lo, hi] -> [R, R, R] (float32).
 
     Far values come from `coarse` (default: the surface itself), a mesh of the same shape with fewer
     vertices: the nearest-vertex query over millions of nodes is what a bake spends its time on
-    (51 s of 56 on a Loop-subdivided head, 16x the vertices)."""
+    (51 s of 56 on a Loop-subdivided head, 16x the vertices). region_signs (for a closed surface
+    only, whose inside no path of far nodes can leave): one sign per region of far nodes."""
     coarse = coarse or surface
     axes = [np.linspace(lo[d], hi[d], resolution) for d in range(3)]
     nodes = torch.from_numpy(np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)).to(surface.vertices)
@@ -53,14 +54,17 @@ def bake_signed_distance(surface: TemplateSurface, lo: np.ndarray, hi: np.ndarra
     edge = float((tri[:, 0] - tri[:, 1]).norm(dim=-1).mean())  # the coarse values are over by up to half an edge
     band = d.abs() < BAND_CELLS * cell + edge
     d[band] = surface.tangent_signed_distance(nodes[band])
-    return _majority_signs(d, band, resolution).float().reshape(resolution, resolution, resolution)
+    if region_signs:
+        d = _majority_signs(d, band, resolution)
+    return d.float().reshape(resolution, resolution, resolution)
 
 
 def _majority_signs(d: Tensor, band: Tensor, resolution: int) -> Tensor:
     """Far values [R^3] with one sign per connected region of far nodes, the majority of their nearest-vertex
-    signs. The exact band is cells thick, so no face-connected path of far nodes crosses the surface,
-    while a nearest vertex's normal can point the wrong way in a concave spot (3 of 2M nodes of the
-    built-in head, 6 cells inside its chin, read as outside: a bubble marching cubes would mesh)."""
+    signs. The exact band is cells thick, so no face-connected path of far nodes crosses a closed
+    surface, while a nearest vertex's normal can point the wrong way in a concave spot (3 of 2M nodes
+    of the built-in head, 6 cells inside its chin, read as outside: a bubble marching cubes would mesh).
+    An open surface (a FLAME head's neck) lets the inside's region join the outside's: not for it."""
     from scipy import ndimage
 
     shape = (resolution,) * 3
@@ -77,11 +81,20 @@ def _majority_signs(d: Tensor, band: Tensor, resolution: int) -> Tensor:
 
 def _bake_part(vertices: Tensor, faces: Tensor, lo: np.ndarray, hi: np.ndarray, resolution: int, n_dense: int,
                smooth: int) -> Tensor:
-    """One closed part (vertices [v, 3], faces [f, 3]), Loop-subdivided `smooth` times, on the grid -> [R, R, R]."""
+    """One part (vertices [v, 3], faces [f, 3]), Loop-subdivided `smooth` times, on the grid -> [R, R, R]."""
+    closed = is_closed(faces.cpu().numpy())
     if smooth <= 0:
-        return bake_signed_distance(TemplateSurface(vertices, faces, n_dense), lo, hi, resolution)
+        return bake_signed_distance(TemplateSurface(vertices, faces, n_dense), lo, hi, resolution, region_signs=closed)
     fine = TemplateSurface(*loop_smoothed(vertices, faces, smooth), n_dense)
-    return bake_signed_distance(fine, lo, hi, resolution, coarse=TemplateSurface(vertices, faces, 1000))
+    return bake_signed_distance(fine, lo, hi, resolution, coarse=TemplateSurface(vertices, faces, 1000),
+                                region_signs=closed)
+
+
+def is_closed(faces: np.ndarray) -> bool:
+    """faces [F, 3] -> whether every edge is shared by exactly two faces (no boundary, no fin)."""
+    edges = np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1)
+    _, count = np.unique(edges, axis=0, return_counts=True)
+    return bool((count == 2).all())
 
 
 def mesh_components(faces: np.ndarray) -> list[np.ndarray]:
@@ -175,7 +188,7 @@ def loop_smoothed(vertices: Tensor, faces: Tensor, levels: int) -> tuple[Tensor,
 def bake_head(head, resolution: int, parts: bool = False, smooth: int = 0) -> tuple:
     """The head's canonical template (Loop-subdivided `smooth` times) -> grid [R, R, R], lo [3], hi [3]
     and, with parts, the small parts' grids (bake_parts; without, every part is on the main grid).
-    A few seconds at 128^3 (~15 s with smoothing). The box is the unsmoothed template's, as the
+    A few seconds at 128^3 (5-12 s with smoothing). The box is the unsmoothed template's, as the
     deformation prior's is."""
     with torch.no_grad():
         verts = head.canonical_mesh()

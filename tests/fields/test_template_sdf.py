@@ -224,3 +224,23 @@ def test_far_nodes_take_the_sign_of_their_region_not_of_a_wrong_nearest_vertex()
     wrong[deep], wrong[far_out] = -wrong[deep], -wrong[far_out]
     fixed = _majority_signs(wrong, band, R)
     assert torch.equal(fixed, exact)
+
+
+def test_only_closed_parts_take_region_signs():
+    from imavatar.fields.template_sdf import is_closed
+
+    sphere = trimesh.creation.icosphere(subdivisions=1)
+    assert is_closed(np.asarray(sphere.faces))
+    assert not is_closed(np.asarray(sphere.faces[1:]))  # a hole: the inside's region would join the outside's
+    # an open sphere (a cap cut off, as a FLAME head is open at the neck) keeps its inside negative; its
+    # far nodes inside and outside are one region through the hole, which region signs would make positive
+    big = trimesh.creation.icosphere(subdivisions=3, radius=RADIUS)
+    keep = big.triangles_center[:, 2] > -0.6 * RADIUS
+    verts, faces = torch.tensor(big.vertices, dtype=torch.float32), torch.tensor(big.faces[keep])
+    lo, hi = template_box(verts.double().numpy())
+    for smooth in (0, 2):
+        grid = bake_union(verts, faces, lo, hi, 32, n_dense=20_000, smooth=smooth)
+        sdf = TemplateSDF(32, lambda g=grid: (g, torch.from_numpy(lo), torch.from_numpy(hi)))
+        with torch.no_grad():
+            inside = sdf(torch.tensor([[0.0, 0.0, 0.1], [0.15, 0.0, 0.15], [0.0, -0.15, 0.1]]))
+        assert (inside < -0.1).all(), (smooth, inside)
