@@ -54,20 +54,18 @@ def grid_nearest_surface(verts: np.ndarray, faces: np.ndarray, lo: np.ndarray, h
     dense tree answers far queries slowly (17 s for a 64^3 grid, against 1 s with the band)."""
     from scipy.spatial import cKDTree
 
-    rng = np.random.default_rng(seed)
-    tri = verts[faces]  # [F, 3, 3]
-    area = np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=-1)
-    face = rng.choice(len(faces), n_samples, p=area / area.sum())
-    r = rng.random((n_samples, 2))
-    s = np.sqrt(r[:, 0])
-    bary = np.stack([1 - s, s * (1 - r[:, 1]), s * r[:, 1]], -1)  # uniform over each triangle
-    points = np.einsum("nk,nkd->nd", bary, tri[face])
+    from ..morphable.template_surface import TemplateSurface
+
+    surface = TemplateSurface(torch.from_numpy(verts), torch.from_numpy(faces), n_dense=1000)
+    points, _, face, bary = surface.sample(n_samples, torch.Generator().manual_seed(seed))
+    points, bary = points.numpy(), bary.numpy()
+    sample_faces = surface.faces.numpy()[face.numpy()]  # each sample's own face (wound outwards, bary to match)
     axes = [np.linspace(lo[d], hi[d], resolution) for d in range(3)]
     nodes = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
     cell = float(((hi - lo) / (resolution - 1)).max())
     dist, idx = cKDTree(points).query(nodes, workers=-1, distance_upper_bound=BAND_CELLS * cell)
     far = ~np.isfinite(dist)
-    vid, weight = faces[face[np.where(far, 0, idx)]], bary[np.where(far, 0, idx)]
+    vid, weight = sample_faces[np.where(far, 0, idx)], bary[np.where(far, 0, idx)]
     if far.any():
         _, nearest = cKDTree(verts).query(nodes[far], workers=-1)
         vid[far], weight[far] = nearest[:, None], np.array([1.0, 0.0, 0.0])
