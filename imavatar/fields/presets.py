@@ -8,6 +8,7 @@ from dataclasses import asdict, dataclass, field
 
 from ..errors import ImavatarError, check_choices, check_options, choice
 from .template_prior import PRIOR_SAMPLINGS
+from .template_sdf import SDF_GRADIENTS
 
 ENCODINGS = ("frequency", "hashgrid")  # GeometryConfig.encoding
 
@@ -53,6 +54,10 @@ class GeometryConfig:
     template_sdf_smooth: int = 0
     """levels of Loop subdivision of the template before its sdf is baked (0: its flat facets, whose
     normals are a few degrees off the smooth shading normals a renderer and a real face show)"""
+    template_sdf_gradient: str = choice("cell", SDF_GRADIENTS)
+    """the template sdf's derivative (its normals): 'cell' the derivative of the trilinear blend (what
+    checkpoints written before this choice used), 'node' the blend of the grid's node gradients
+    (fields/template_sdf.py)"""
     residual_scale: float = 1.0
     """with the template sdf: the network's sdf is scaled by this before the template's is added,
     so below 1 the surface moves slower than the features the texture reads"""

@@ -73,15 +73,44 @@ def grid_nearest_surface(verts: np.ndarray, faces: np.ndarray, lo: np.ndarray, h
 
 
 def trilinear_corners(x: Tensor, lo: Tensor, hi: Tensor, resolution: int) -> tuple[Tensor, Tensor]:
-    """x: [N, 3] -> flat node indices [N, 8] and trilinear weights [N, 8] (points outside are clamped)."""
+    """x: [N, 3] -> flat node indices [N, 8] and trilinear weights [N, 8] (points outside are clamped),
+    corners in the order of CORNERS."""
     u = ((x - lo) / (hi - lo)).clamp(0, 1) * (resolution - 1)
     base = u.detach().floor().clamp(max=resolution - 2).long()  # [N, 3]
     frac = u - base  # differentiable in x: the blend weights carry the Jacobian
+    R = resolution
+    offsets = (CORNERS[:, 0] * R + CORNERS[:, 1]) * R + CORNERS[:, 2]  # [8]
+    flat = ((base[:, 0] * R + base[:, 1]) * R + base[:, 2])[:, None] + offsets.to(x.device)
+    wx, wy, wz = (torch.stack([1 - frac[:, d], frac[:, d]], -1) for d in range(3))  # [N, 2] each
+    w = (wx[:, :, None, None] * wy[:, None, :, None] * wz[:, None, None, :]).reshape(-1, 8)  # i, j, k nested
+    return flat, w
+
+
+def trilinear_corners_reference(x: Tensor, lo: Tensor, hi: Tensor, resolution: int) -> tuple[Tensor, Tensor]:
+    """The same per corner, as written in the definition (the test oracle of trilinear_corners)."""
+    u = ((x - lo) / (hi - lo)).clamp(0, 1) * (resolution - 1)
+    base = u.detach().floor().clamp(max=resolution - 2).long()
+    frac = u - base
     corner = base[:, None, :] + CORNERS.to(x.device)  # [N, 8, 3]
     flat = (corner[..., 0] * resolution + corner[..., 1]) * resolution + corner[..., 2]
     c = CORNERS.to(x)
     w = torch.where(c.bool(), frac[:, None, :], 1 - frac[:, None, :]).prod(-1)  # [N, 8]
     return flat, w
+
+
+def gather_rows(table: Tensor, index: Tensor) -> Tensor:
+    """table[index] for a table [T, *C] and any integer index shape [*I] -> [*I, *C].
+
+    index_select on the flattened index: the same rows as advanced indexing, 2-5x faster on a CPU
+    (advanced indexing takes a general path for every gathered element)."""
+    return table.index_select(0, index.reshape(-1)).reshape(*index.shape, *table.shape[1:])
+
+
+def blend_rows(table: Tensor, index: Tensor, weight: Tensor) -> Tensor:
+    """sum_k weight[n, k] table[index[n, k]]: table [T, C], index [N, K], weight [N, K] -> [N, C]
+    (one batched matrix product over the gathered rows)."""
+    rows = gather_rows(table, index)  # [N, K, C]
+    return torch.bmm(weight.to(rows.dtype)[:, None, :], rows)[:, 0]
 
 
 PRIOR_SAMPLINGS = ("vertex", "surface")
@@ -127,21 +156,21 @@ class TemplatePrior(nn.Module):
     def _corners(self, x: Tensor) -> tuple[Tensor, Tensor]:
         """x: [N, 3] -> template vertex ids [N, 8k] and their blend weights [N, 8k] (k vertices per node)."""
         flat, w = trilinear_corners(x, self.lo.to(x), self.hi.to(x), self.resolution)
-        vid = self.node_vertex[flat]  # [N, 8, k]
-        w = w.to(x.dtype)[..., None] * self.node_weight.to(x.dtype)[flat]
+        vid = gather_rows(self.node_vertex, flat)  # [N, 8, k]
+        w = w.to(x.dtype)[..., None] * gather_rows(self.node_weight.to(x.dtype), flat)
         return vid.flatten(1), w.flatten(1)
 
     def fields(self, x: Tensor) -> tuple[Tensor, Tensor]:
         """x: [N, 3] -> bases [N, 86, 3], W [N, 5]"""
         vid, w = self._corners(x)
-        bases = (self.bases.to(x.dtype)[vid] * w[..., None, None]).sum(1)
+        bases = blend_rows(self.bases.to(x.dtype).flatten(1), vid, w).reshape(x.shape[0], *self.bases.shape[1:])
         return bases, self.skinning(x, vid, w)
 
     def skinning(self, x: Tensor, vid: Tensor | None = None, w: Tensor | None = None) -> Tensor:
         """x: [N, 3] -> W [N, 5] (rows sum to 1: a convex blend of rows that do)"""
         if vid is None:
             vid, w = self._corners(x)
-        return (self.weights.to(x.dtype)[vid] * w[..., None]).sum(1)
+        return blend_rows(self.weights.to(x.dtype), vid, w)
 
     def blended(self, x: Tensor, coeffs: Tensor, frame: Tensor) -> tuple[Tensor, Tensor]:
         """sum_k c_k [E; P]_k at x and W: x [N, 3], coeffs [B, 86], frame [N] -> offset [N, 3], W [N, 5].
@@ -149,6 +178,7 @@ class TemplatePrior(nn.Module):
         Each frame's offset is formed per template vertex first ([B, V, 3]) and then blended,
         the same value as blending the bases and contracting them with the coefficients."""
         vid, w = self._corners(x)
-        per_vertex = (coeffs.to(x.dtype) @ self.bases_by_coeff.to(x.dtype)).reshape(coeffs.shape[0], -1, 3)  # [B, V, 3]
-        offset = (per_vertex[frame[:, None], vid] * w[..., None]).sum(1)
+        V = self.bases.shape[0]
+        per_vertex = (coeffs.to(x.dtype) @ self.bases_by_coeff.to(x.dtype)).reshape(-1, 3)  # [B V, 3]
+        offset = blend_rows(per_vertex, frame[:, None] * V + vid, w)
         return offset, self.skinning(x, vid, w)

@@ -13,7 +13,10 @@ grids of their own and the field is their minimum at query time, so the crease w
 the skin stays sharp: untrained 5.55 deg, the eyelid margins' normals no longer blended over a
 cell. Optionally (`smooth`) the template is Loop-subdivided before the bake, so the field has the
 smooth normals the template's renders show rather than its facets' (with both and the deformation
-prior sampled on the surface, untrained 5.31 deg; benchmarks/README.md).
+prior sampled on the surface, untrained 5.31 deg; benchmarks/README.md). Optionally (`gradient`
+'node') the field's derivative is the trilinear blend of the grid's node gradients rather than the
+derivative of the trilinear blend, which jumps at every cell face (untrained 5.11 deg; on the plain
+head's rest pose 1.74 against 3.36).
 
 Node values are exact near the surface (the signed distance to the tangent plane of the
 nearest of 200k surface samples, which is the surface's distance within the sample spacing)
@@ -29,7 +32,7 @@ import torch
 from torch import Tensor, nn
 
 from ..morphable.template_surface import TemplateSurface, face_frames
-from .template_prior import template_box, trilinear_corners
+from .template_prior import blend_rows, gather_rows, template_box, trilinear_corners
 
 BAND_CELLS = 3.0  # nodes within this many cells (plus an edge length) of the surface get exact values
 SMALL_PART = 0.35  # parts narrower than this fraction of the template's box get a grid of their own
@@ -200,12 +203,59 @@ def bake_head(head, resolution: int, parts: bool = False, smooth: int = 0) -> tu
     return main, *box, small
 
 
-def grid_lookup(grid: Tensor, lo: Tensor, hi: Tensor, resolution: int, x: Tensor) -> Tensor:
+SDF_GRADIENTS = ("cell", "node")
+
+
+def node_gradients(grid: Tensor, lo: Tensor, hi: Tensor, resolution: int) -> Tensor:
+    """Central differences of a resolution^3 grid (flat [R^3]) over [lo, hi] at its nodes -> [R^3, 3]
+    (second-order one-sided at the box faces). Near the surface the nodes hold the exact distance, so
+    these are its gradient to O(h^2)."""
+    g = grid.detach().double().reshape(resolution, resolution, resolution)
+    h = ((hi - lo) / (resolution - 1)).double().tolist()
+    return torch.stack(torch.gradient(g, spacing=h, edge_order=2), -1).reshape(-1, 3).to(grid.dtype)
+
+
+class _NodeGradientBlend(torch.autograd.Function):
+    """The trilinear value of a grid whose derivative is the trilinear blend of its node gradients.
+
+    The derivative of a trilinear blend is constant along each cell's axes and jumps at cell faces:
+    on a curved surface the normals are off by about (cell / curvature radius), 3.4 deg over the
+    face of the plain built-in head's untrained avatar at 128^3 (2.4 at 256^3). Blending the node
+    gradients instead leaves an O(cell^2) error (1.7 deg at 128^3). The backward pass is written in
+    differentiable operations of x, so second derivatives (the normals' own gradient in training)
+    are the derivative of that blend."""
+
+    @staticmethod
+    def forward(ctx, x: Tensor, grid: Tensor, grad: Tensor, lo: Tensor, hi: Tensor, resolution: int) -> Tensor:
+        with torch.no_grad():
+            flat, w = trilinear_corners(x, lo, hi, resolution)
+            value = (gather_rows(grid.to(x.dtype), flat) * w).sum(-1)
+        ctx.save_for_backward(x, grad, lo, hi, flat, w)
+        ctx.resolution = resolution
+        return value
+
+    @staticmethod
+    def backward(ctx, g: Tensor):
+        x, grad, lo, hi, flat, w = ctx.saved_tensors
+        if torch.is_grad_enabled():  # create_graph: the blend weights again, as functions of x
+            flat, w = trilinear_corners(x, lo, hi, ctx.resolution)
+        blended = blend_rows(grad.to(x.dtype), flat, w)  # [N, 3]
+        within = (x >= lo) & (x <= hi)  # beyond the box the value is clamped along that axis, as trilinear_corners does
+        return g[:, None] * blended * within, None, None, None, None, None
+
+
+def grid_lookup(grid: Tensor, lo: Tensor, hi: Tensor, resolution: int, x: Tensor,
+                node_grad: Tensor | None = None) -> Tensor:
     """Trilinear value of a resolution^3 grid (flat [R^3]) over [lo, hi] at x [N, 3] -> [N]; outside the
-    box the distance to the box is added, which keeps the field continuous and growing away."""
+    box the distance to the box is added, which keeps the field continuous and growing away.
+    node_grad ([R^3, 3], node_gradients of the grid): the derivative in x is the blend of the node
+    gradients instead of the trilinear blend's own (_NodeGradientBlend); values are the same."""
     lo, hi = lo.to(x), hi.to(x)
-    flat, w = trilinear_corners(x, lo, hi, resolution)
-    inside = (grid.to(x.dtype)[flat] * w).sum(-1)
+    if node_grad is None:
+        flat, w = trilinear_corners(x, lo, hi, resolution)
+        inside = (gather_rows(grid.to(x.dtype), flat) * w).sum(-1)
+    else:
+        inside = _NodeGradientBlend.apply(x, grid, node_grad, lo, hi, resolution)
     beyond = torch.maximum(lo - x, x - hi).clamp_min(0)  # [N, 3], zero inside the box
     outside = beyond.detach().amax(-1) > 0
     return inside + torch.where(outside, (beyond.pow(2).sum(-1) + 1e-20).sqrt(), torch.zeros_like(inside))
@@ -217,18 +267,28 @@ class TemplateSDF(nn.Module):
 
     bake: () -> (grid [R, R, R], lo [3], hi [3][, small parts (grids [P, r, r, r], lo [P, 3], hi [P, 3])]),
     called on first use unless a state dict was loaded first, so loading a checkpoint does not pay
-    the bake. Checkpoints from before the part grids (one grid) load with no parts."""
+    the bake. Checkpoints from before the part grids (one grid) load with no parts.
+    gradient (SDF_GRADIENTS): 'cell', the derivative of the trilinear blend; 'node', the blend of the
+    grids' node gradients (derived from the grids when first needed, not stored)."""
 
-    def __init__(self, resolution: int, bake: Callable[[], tuple] | None = None):
+    def __init__(self, resolution: int, bake: Callable[[], tuple] | None = None, gradient: str = "cell"):
         super().__init__()
+        if gradient not in SDF_GRADIENTS:
+            raise ValueError(f"TemplateSDF: gradient must be one of {SDF_GRADIENTS}, got {gradient!r}")
         self.resolution = int(resolution)
+        self.gradient = gradient
         self.register_buffer("grid", torch.zeros(self.resolution ** 3))  # [R^3]
         self.register_buffer("lo", torch.zeros(3))
         self.register_buffer("hi", torch.ones(3))
         self._set_parts(torch.zeros(0, 8), torch.zeros(0, 3), torch.zeros(0, 3))
         self._bake = bake
-        self.register_load_state_dict_post_hook(lambda module, keys: setattr(module, "_bake", None))
+        self._node_grads: tuple | None = None  # (main [R^3, 3], parts [P, r^3, 3]) once derived
+        self.register_load_state_dict_post_hook(lambda module, keys: module._loaded())
         self.register_state_dict_pre_hook(lambda module, prefix, keep_vars: module.ensure())
+
+    def _loaded(self) -> None:
+        self._bake = None
+        self._node_grads = None
 
     def _set_parts(self, grids: Tensor, lo: Tensor, hi: Tensor) -> None:
         self.register_buffer("part_grid", grids.flatten(1).float().contiguous())  # [P, r^3]
@@ -249,8 +309,9 @@ class TemplateSDF(nn.Module):
         super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
 
     @classmethod
-    def from_head(cls, head, resolution: int = 128, parts: bool = False, smooth: int = 0) -> "TemplateSDF":
-        return cls(resolution, lambda: bake_head(head, resolution, parts, smooth))
+    def from_head(cls, head, resolution: int = 128, parts: bool = False, smooth: int = 0,
+                  gradient: str = "cell") -> "TemplateSDF":
+        return cls(resolution, lambda: bake_head(head, resolution, parts, smooth), gradient)
 
     @torch.no_grad()
     def ensure(self) -> None:
@@ -259,6 +320,7 @@ class TemplateSDF(nn.Module):
             return
         baked = self._bake()
         self._bake = None
+        self._node_grads = None
         grid, lo, hi = baked[:3]
         self.grid.copy_(grid.reshape(-1))
         self.lo.copy_(lo)
@@ -267,11 +329,23 @@ class TemplateSDF(nn.Module):
             dev = self.grid.device
             self._set_parts(*(t.to(dev) for t in baked[3]))
 
+    def node_grads(self) -> tuple[Tensor, list]:
+        """'node' gradients: main grid [R^3, 3], parts [r^3, 3] each (derived once per bake, load or device)."""
+        self.ensure()
+        if self._node_grads is None or self._node_grads[0].device != self.grid.device:
+            r = self.part_resolution
+            self._node_grads = (node_gradients(self.grid, self.lo, self.hi, self.resolution),
+                                [node_gradients(self.part_grid[p], self.part_lo[p], self.part_hi[p], r)
+                                 for p in range(self.part_grid.shape[0])])
+        return self._node_grads
+
     def forward(self, x: Tensor) -> Tensor:
         """x: [N, 3] -> sdf [N] (differentiable in x)"""
         self.ensure()
-        sdf = grid_lookup(self.grid, self.lo, self.hi, self.resolution, x)
+        main_grad, part_grads = self.node_grads() if self.gradient == "node" else (None, [None] * len(self.part_grid))
+        sdf = grid_lookup(self.grid, self.lo, self.hi, self.resolution, x, main_grad)
         r = self.part_resolution
         for p in range(self.part_grid.shape[0]):
-            sdf = torch.minimum(sdf, grid_lookup(self.part_grid[p], self.part_lo[p], self.part_hi[p], r, x))
+            sdf = torch.minimum(sdf, grid_lookup(self.part_grid[p], self.part_lo[p], self.part_hi[p], r, x,
+                                                 part_grads[p]))
         return sdf

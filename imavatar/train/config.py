@@ -6,6 +6,7 @@ from dataclasses import asdict, dataclass, field
 from ..errors import ImavatarError, check_choices, check_options, choice
 from ..fields.presets import PRESETS
 from ..fields.template_prior import PRIOR_SAMPLINGS
+from ..fields.template_sdf import SDF_GRADIENTS
 from ..methods import METHODS
 from ..render.config import TracerConfig
 from ..render.renderer import TRACERS
@@ -15,7 +16,7 @@ INITS = ("template", "sphere")
 # options added after checkpoints were first written, with the values those runs had
 LEGACY = {"init": "sphere", "flame_distance_weight": 0.0, "lr_warmup": 0, "deformation_init": "distill",
           "grad_clip": 0.0, "geometry_init": "fit", "template_prior_sampling": "vertex", "template_sdf_smooth": 0,
-          "template_sdf_parts": False}
+          "template_sdf_parts": False, "template_sdf_gradient": "cell"}
 DEFORMATION_INITS = ("prior", "distill")
 GEOMETRY_INITS = ("prior", "fit")
 FLAT_TRACING = ("mesh_refresh_every", "mesh_resolution")  # TracerConfig fields that configs held before `tracing`
@@ -96,6 +97,11 @@ class TrainConfig:
     template_sdf_smooth: int = 2
     """'prior' sdf start: Loop subdivision levels of the template before the bake, so the start has
     smooth normals rather than the facets' (fields/template_sdf.py)"""
+    template_sdf_gradient: str = choice("node", SDF_GRADIENTS)
+    """'prior' sdf start: the template sdf's normals are the trilinear blend of its grid's node
+    gradients ('node'), or the derivative of the trilinear blend of its values ('cell', which jumps at
+    every cell face: untrained 3.36 against 1.74 deg normal error at the plain built-in head's rest
+    pose, 3.40 against 2.52 on its test split)"""
     init_geometry_steps: int = 600
     """Adam steps of the template fit of the sdf ('fit' only; 3-minute runs: 21.4 dB test face PSNR
     after 600 steps against 19.8 after 200)"""

@@ -102,6 +102,7 @@ class Trainer:
                 fields.geometry.template_sdf = cfg.template_sdf_resolution
                 fields.geometry.template_sdf_parts = cfg.template_sdf_parts
                 fields.geometry.template_sdf_smooth = cfg.template_sdf_smooth
+                fields.geometry.template_sdf_gradient = cfg.template_sdf_gradient
                 fields.geometry.residual_scale = cfg.sdf_residual_scale
         self.avatar = build_avatar(self.spec, cfg.preset, device=self.device, method=cfg.method, fields=fields)
         # methods that always carry a per-frame code (NerFACE) say how long it is

@@ -133,3 +133,20 @@ def test_surface_sampling_varies_along_the_template_as_its_interpolation_does(he
         rel[sampling] = [float((p - t).pow(2).mean() / t.pow(2).mean()) for p, t in zip(pred, truth)]
     assert all(s < v for s, v in zip(rel["surface"], rel["vertex"]))
     assert sum(rel["surface"]) < 0.7 * sum(rel["vertex"])
+
+
+def test_trilinear_corners_and_row_blends_match_their_definitions():
+    from imavatar.fields.template_prior import blend_rows, gather_rows, trilinear_corners, trilinear_corners_reference
+
+    torch.manual_seed(0)
+    lo, hi = torch.tensor([-1.0, 0.0, -0.5]), torch.tensor([1.0, 2.0, 0.5])
+    x = (torch.rand(300, 3) * 3 - 1).double().requires_grad_(True)  # some outside the box
+    fast, slow = trilinear_corners(x, lo.double(), hi.double(), 7), trilinear_corners_reference(x, lo.double(), hi.double(), 7)
+    assert torch.equal(fast[0], slow[0]) and torch.allclose(fast[1], slow[1], atol=1e-15)
+    u = torch.randn(300, 8, dtype=torch.float64)
+    g_fast, = torch.autograd.grad((fast[1] * u).sum(), x)
+    g_slow, = torch.autograd.grad((slow[1] * u).sum(), x)
+    assert torch.allclose(g_fast, g_slow, atol=1e-12)
+    table = torch.randn(7 ** 3, 5, dtype=torch.float64)
+    assert torch.equal(gather_rows(table, fast[0]), table[fast[0]])
+    assert torch.allclose(blend_rows(table, fast[0], fast[1]), (table[fast[0]] * fast[1][..., None]).sum(1), atol=1e-12)

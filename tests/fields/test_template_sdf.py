@@ -8,8 +8,8 @@ import trimesh
 
 from imavatar.fields.geometry import GeometryField
 from imavatar.fields.presets import GeometryConfig
-from imavatar.fields.template_prior import template_box
-from imavatar.fields.template_sdf import (TemplateSDF, bake_parts, bake_signed_distance, bake_union, loop_smoothed,
+from imavatar.fields.template_prior import CORNERS, template_box
+from imavatar.fields.template_sdf import (TemplateSDF, bake_parts, bake_signed_distance, bake_union, grid_lookup, loop_smoothed, node_gradients,
                                         mesh_components)
 from imavatar.morphable.head import MorphableHead
 from imavatar.morphable.subject import resolve_subject
@@ -119,6 +119,67 @@ def test_grid_normals_follow_the_surface_and_the_field_grows_outside_the_box(sph
     with torch.no_grad():
         out = sphere_sdf(far)
     assert torch.allclose(out, far.norm(dim=-1) - RADIUS, atol=1e-3)  # box distance + the face's value
+
+
+def _normal_error_deg(field, sphere) -> float:
+    pts, normals, _, _ = sphere.sample(2000, torch.Generator().manual_seed(1))
+    x = pts.clone().requires_grad_(True)
+    grad, = torch.autograd.grad(field(x).sum(), x)
+    return float(torch.rad2deg(torch.acos(torch.nn.functional.cosine_similarity(grad, normals, -1).clamp(-1, 1))).mean())
+
+
+def test_node_gradients_give_the_same_values_and_smoother_normals_than_the_cells(sphere_sdf, sphere):
+    node = TemplateSDF(40, gradient="node")
+    node.load_state_dict(sphere_sdf.state_dict())
+    x = torch.rand(500, 3) * 1.6 - 0.8  # inside and outside the box
+    with torch.no_grad():
+        assert torch.equal(node(x), sphere_sdf(x))
+    cell, blended = _normal_error_deg(sphere_sdf, sphere), _normal_error_deg(node, sphere)
+    assert blended < 0.6 * cell  # measured 1.23 against 0.59 deg (the rest: the icosphere's own facets)
+    with pytest.raises(ValueError, match="gradient must be one of"):
+        TemplateSDF(40, gradient="cubic")
+
+
+def test_node_gradient_blend_is_the_slow_blend_of_central_differences_and_differentiable_again():
+    """Oracle: the gradient grid from explicit central differences, blended with explicit trilinear
+    weights; second derivatives against finite differences of the first."""
+    R, lo, hi = 9, torch.tensor([-1.0, -0.5, -1.0]), torch.tensor([1.0, 1.5, 0.5])
+    axes = [torch.linspace(float(lo[d]), float(hi[d]), R, dtype=torch.float64) for d in range(3)]
+    nodes = torch.stack(torch.meshgrid(*axes, indexing="ij"), -1)
+    values = (nodes[..., 0] ** 2 * nodes[..., 1] + torch.sin(2 * nodes[..., 2]))  # [R, R, R]
+    grid = values.reshape(-1)
+    G = node_gradients(grid, lo.double(), hi.double(), R).reshape(R, R, R, 3)
+    h = (hi - lo).double() / (R - 1)
+    i = 4
+    assert torch.allclose(G[i, i, i, 0], (values[i + 1, i, i] - values[i - 1, i, i]) / (2 * h[0]))
+    assert torch.allclose(G[0, i, i, 1], (-3 * values[0, i, i] + 4 * values[0, i + 1, i] - values[0, i + 2, i]) / (2 * h[1]))
+    torch.manual_seed(0)
+    x = (lo + (hi - lo) * torch.rand(200, 3)).double().requires_grad_(True)
+    value = grid_lookup(grid, lo.double(), hi.double(), R, x, G.reshape(-1, 3))
+    grad, = torch.autograd.grad(value.sum(), x, create_graph=True)
+    u = ((x.detach() - lo) / (hi - lo) * (R - 1))
+    base = u.floor().clamp(max=R - 2).long()
+    f = u - base
+    slow = torch.zeros(200, 3, dtype=torch.float64)
+    for c in CORNERS.tolist():
+        w = torch.ones(200, dtype=torch.float64)
+        for d in range(3):
+            w = w * (f[:, d] if c[d] else 1 - f[:, d])
+        b = base + torch.tensor(c)
+        slow += w[:, None] * G[b[:, 0], b[:, 1], b[:, 2]]
+    assert torch.allclose(grad, slow, atol=1e-12)
+    assert torch.allclose(value, grid_lookup(grid, lo.double(), hi.double(), R, x), atol=1e-12)  # same values
+    v = torch.randn(200, 3, dtype=torch.float64)
+    hv, = torch.autograd.grad((grad * v).sum(), x, retain_graph=True)
+    eps = 1e-6
+
+    def grad_at(y):
+        y = y.detach().requires_grad_(True)
+        return torch.autograd.grad(grid_lookup(grid, lo.double(), hi.double(), R, y, G.reshape(-1, 3)).sum(), y)[0]
+    fd = (grad_at(x + eps * v) - grad_at(x - eps * v)) / (2 * eps)  # H v, H symmetric here only approximately
+    jv = torch.stack([torch.autograd.grad(grad[:, k].sum(), x, retain_graph=True)[0] for k in range(3)], 1)
+    assert torch.allclose(torch.einsum("nkd,nd->nk", jv, v), fd, atol=1e-5)
+    assert torch.allclose(hv, torch.einsum("nkd,nk->nd", jv, v), atol=1e-9)
 
 
 def test_attached_prior_is_the_field_until_the_network_learns(sphere_sdf):
