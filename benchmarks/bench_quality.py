@@ -144,8 +144,9 @@ def _plot(curves: dict, floor: dict, path: str) -> None:
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(1, 2, figsize=(9, 3.4))
+    normal_target = 10.0 if floor["normal_error_deg"] is None else min(10.0, 0.7 * floor["normal_error_deg"])
     for key, axis, target, label in (("face_psnr", ax[0], 26, "face PSNR (dB)"),
-                                     ("normal_error_deg", ax[1], 10, "face normal error (deg)")):
+                                     ("normal_error_deg", ax[1], normal_target, "face normal error (deg)")):
         for name, c in curves.items():
             axis.plot([r["minutes"] for r in c["rows"]], [r[key] for r in c["rows"]], "o-", label=name)
         if floor[key] is not None:

@@ -43,7 +43,7 @@ class GeometryField(nn.Module):
             self._geometric_init(layer, i, len(dims) - 2, cfg.sphere_radius)
             layers.append(apply_weight_norm(layer, cfg.weight_norm))
         self.layers = nn.ModuleList(layers)
-        self.activation = Softplus(beta=100)
+        self.activation = Softplus(beta=cfg.softplus_beta)
         self.prior: TemplateSDF | None = None
         self._calibrate_sphere(cfg.sphere_radius)
 

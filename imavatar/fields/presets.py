@@ -58,6 +58,9 @@ class GeometryConfig:
     """the template sdf's derivative (its normals): 'cell' the derivative of the trilinear blend (what
     checkpoints written before this choice used), 'node' the blend of the grid's node gradients
     (fields/template_sdf.py)"""
+    softplus_beta: float = 100.0
+    """sharpness of the MLP's Softplus (IDR's 100: nearly a ReLU, whose gradient, the normal, changes
+    abruptly across each unit's kink; a residual over the template sdf can be smoother)"""
     residual_scale: float = 1.0
     """with the template sdf: the network's sdf is scaled by this before the template's is added,
     so below 1 the surface moves slower than the features the texture reads"""
@@ -65,6 +68,8 @@ class GeometryConfig:
     def __post_init__(self):
         if self.encoding not in ENCODINGS:
             raise ImavatarError(f"geometry config: encoding must be one of {list(ENCODINGS)}, got '{self.encoding}'")
+        if not self.softplus_beta > 0:
+            raise ImavatarError(f"geometry config: softplus_beta must be positive, got {self.softplus_beta}")
 
 
 @dataclass

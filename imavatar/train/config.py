@@ -90,6 +90,10 @@ class TrainConfig:
     sdf_residual_scale: float = 1.0
     """'prior' sdf start: the learned sdf residual is scaled by this (below 1: the surface moves
     slower than the texture's geometry features)"""
+    sdf_residual_beta: float = 100.0
+    """'prior' sdf start: Softplus sharpness of the geometry network, the residual over the template
+    (IDR's 100 is nearly a ReLU: the residual's gradient jumps at every unit's kink, a speckle in the
+    normals; the sphere start keeps 100)"""
     template_sdf_parts: bool = True
     """'prior' sdf start: the template's small parts (the eyeballs) on finer grids of their own
     (untrained 5.55 against 5.91 deg test normal error on the demo subject; trained, see
@@ -197,6 +201,7 @@ class TrainConfig:
         for name, value in (("table_lr_factor", self.table_lr_factor), ("shading_lr_factor", self.shading_lr_factor),
                             ("geometry_lr_factor", self.geometry_lr_factor),
                             ("sdf_residual_scale", self.sdf_residual_scale),
+                            ("sdf_residual_beta", self.sdf_residual_beta),
                             ("albedo_smoothness_radius", self.albedo_smoothness_radius)):
             if not value > 0:
                 raise ImavatarError(f"--{name.replace('_', '-')} must be positive, got {value}")

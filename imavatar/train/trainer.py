@@ -104,6 +104,7 @@ class Trainer:
                 fields.geometry.template_sdf_smooth = cfg.template_sdf_smooth
                 fields.geometry.template_sdf_gradient = cfg.template_sdf_gradient
                 fields.geometry.residual_scale = cfg.sdf_residual_scale
+                fields.geometry.softplus_beta = cfg.sdf_residual_beta
         self.avatar = build_avatar(self.spec, cfg.preset, device=self.device, method=cfg.method, fields=fields)
         # methods that always carry a per-frame code (NerFACE) say how long it is
         latent_dim = getattr(self.avatar, "frame_latent_dim", fields.geometry.latent_dim)

@@ -6,6 +6,7 @@ import pytest
 import torch
 import trimesh
 
+from imavatar.errors import ImavatarError
 from imavatar.fields.geometry import GeometryField
 from imavatar.fields.presets import GeometryConfig
 from imavatar.fields.template_prior import CORNERS, template_box
@@ -191,6 +192,31 @@ def test_attached_prior_is_the_field_until_the_network_learns(sphere_sdf):
     field.sdf(x).sum().backward()
     g = field.layers[-1].parametrizations.weight.original0.grad
     assert g is not None and float(g[0].abs().sum()) > 0  # the residual's scale can grow from zero
+
+
+def test_a_softer_softplus_gives_the_residual_a_smoother_gradient(sphere_sdf, sphere):
+    """The same residual weights with beta 100 (nearly a ReLU: the gradient jumps at each unit's kink)
+    and beta 10: the residual's gradient, what it adds to the normals, changes less between surface
+    points 2 mm apart (0.008 scaled), relative to its size."""
+    pts, normals, _, _ = sphere.sample(2000, torch.Generator().manual_seed(2))
+    step = 0.008 * torch.nn.functional.normalize(torch.cross(normals, torch.randn_like(normals), dim=-1), dim=-1)
+    change = {}
+    for beta in (100.0, 10.0):
+        torch.manual_seed(0)
+        field = GeometryField(GeometryConfig(n_layers=3, hidden=64, feature_dim=8, n_freqs=4, softplus_beta=beta,
+                                             weight_norm=False))
+        field.attach_prior(sphere_sdf)
+        with torch.no_grad():
+            field.layers[-1].weight[0] = 0.02 * torch.randn_like(field.layers[-1].weight[0])  # a trained residual
+        assert field.activation.beta == beta
+        g = []
+        for x in (pts, pts + step):
+            x = x.clone().requires_grad_(True)
+            g.append(torch.autograd.grad((field.sdf(x) - sphere_sdf(x)).sum(), x)[0])
+        change[beta] = float((g[1] - g[0]).norm(dim=-1).mean() / g[0].norm(dim=-1).mean())
+    assert change[10.0] < 0.5 * change[100.0], change
+    with pytest.raises(ImavatarError, match="softplus_beta must be positive"):
+        GeometryConfig(softplus_beta=0.0)
 
 
 def test_the_residual_scale_scales_what_the_network_adds_to_the_template(sphere_sdf):

@@ -78,7 +78,8 @@ def test_every_init_trains_saves_resumes_and_evaluates(tiny_dataset, tmp_path, i
     cfg = tiny_config(init=init, init_geometry_steps=20, init_deformation_steps=10, lr_warmup=3, resolution=0,
                       flame_distance_weight=distance, deformation_init=deformation, grad_clip=5.0,
                       geometry_init=geometry, template_sdf_resolution=48, template_sdf_parts=parts,
-                      geometry_lr_factor=0.5 if parts else 1.0)
+                      geometry_lr_factor=0.5 if parts else 1.0, sdf_residual_beta=10.0 if parts else 100.0,
+                      template_sdf_gradient="node" if parts else "cell")
     trainer = Trainer(tiny_dataset, tmp_path / "run", cfg, progress=False)
     scalars = trainer.run(iters=3)
     assert ("flame_distance" in scalars) == (cfg.flame_distance_weight > 0)
@@ -97,6 +98,8 @@ def test_every_init_trains_saves_resumes_and_evaluates(tiny_dataset, tmp_path, i
         assert (avatar.deformer.field.prior is not None) == has_prior
         assert (avatar.geometry.prior is not None) == has_sdf
         assert not has_sdf or (avatar.geometry.prior.part_grid.shape[0] > 0) == parts  # the eyeballs' own grids
+        assert not has_sdf or avatar.geometry.prior.gradient == cfg.template_sdf_gradient
+        assert avatar.geometry.activation.beta == (cfg.sdf_residual_beta if has_sdf else 100.0)
     x = torch.rand(64, 3) * 0.6 - 0.3
     with torch.no_grad():
         assert torch.allclose(resumed.avatar.deformer.field(x).bases, trained.avatar.deformer.field(x).bases)
@@ -160,6 +163,7 @@ def test_bad_init_is_one_clear_line():
                                          (dict(template_sdf_resolution=1), "--template-sdf-resolution"),
                                          (dict(geometry_lr_factor=0.0), "--geometry-lr-factor must be positive"),
                                          (dict(sdf_residual_scale=-1.0), "--sdf-residual-scale must be positive"),
+                                         (dict(sdf_residual_beta=0.0), "--sdf-residual-beta must be positive"),
                                          (dict(template_sdf_smooth=5), "--template-sdf-smooth must be 0-3"),
                                          (dict(template_prior_sampling="node"), "--template-prior-sampling must be"),
                                          (dict(template_sdf_gradient="cubic"), "--template-sdf-gradient must be one of"),

@@ -60,6 +60,13 @@ def _status(path: Path, until, timeout: float = 60.0) -> dict:
     raise AssertionError(f"viewer status never satisfied the condition; last: {last}")
 
 
+def _frames_pass(path: Path, n: int = 10) -> None:
+    """Wait until the viewer has drawn n more frames (the status file's counter): on a loaded machine a
+    fixed sleep can fall within one frame, and a press and release in the same frame is no click."""
+    start = json.loads(path.read_text())["frame"]
+    _status(path, lambda d: d["frame"] >= start + n, timeout=30.0)
+
+
 def _screen(env) -> np.ndarray:
     png = subprocess.run(["import", "-window", "root", "png:-"], env=env, capture_output=True, check=True).stdout
     from io import BytesIO
@@ -105,9 +112,9 @@ def test_window_slider_screenshot_and_headless_parity(display, tmp_path, spec_fi
         shot_status = None
         for _ in range(3):  # a click was lost once in CI (a clean machine, ~8 fps); a user clicks again
             _xdo(env, "mousemove", "--window", wid, int((sx0 + sx1) / 2), int((sy0 + sy1) / 2))
-            time.sleep(0.3)
+            _frames_pass(status)  # the button is hovered before it is pressed
             _xdo(env, "mousedown", "1")  # a human-speed click: press and release in different frames
-            time.sleep(0.3)
+            _frames_pass(status)
             _xdo(env, "mouseup", "1")
             try:
                 shot_status = _status(status, lambda d: d["last_screenshot"] is not None, timeout=20.0)
