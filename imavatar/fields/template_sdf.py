@@ -215,6 +215,11 @@ def node_gradients(grid: Tensor, lo: Tensor, hi: Tensor, resolution: int) -> Ten
     return torch.stack(torch.gradient(g, spacing=h, edge_order=2), -1).reshape(-1, 3).to(grid.dtype)
 
 
+def _blend_values(grid: Tensor, flat: Tensor, w: Tensor) -> Tensor:
+    """grid [R^3], trilinear_corners' flat [N, 8] and w [N, 8] -> the blended values [N]."""
+    return (gather_rows(grid.to(w.dtype), flat) * w).sum(-1)
+
+
 class _NodeGradientBlend(torch.autograd.Function):
     """The trilinear value of a grid whose derivative is the trilinear blend of its node gradients.
 
@@ -229,7 +234,7 @@ class _NodeGradientBlend(torch.autograd.Function):
     def forward(ctx, x: Tensor, grid: Tensor, grad: Tensor, lo: Tensor, hi: Tensor, resolution: int) -> Tensor:
         with torch.no_grad():
             flat, w = trilinear_corners(x, lo, hi, resolution)
-            value = (gather_rows(grid.to(x.dtype), flat) * w).sum(-1)
+            value = _blend_values(grid, flat, w)
         ctx.save_for_backward(x, grad, lo, hi, flat, w)
         ctx.resolution = resolution
         return value
@@ -252,8 +257,7 @@ def grid_lookup(grid: Tensor, lo: Tensor, hi: Tensor, resolution: int, x: Tensor
     gradients instead of the trilinear blend's own (_NodeGradientBlend); values are the same."""
     lo, hi = lo.to(x), hi.to(x)
     if node_grad is None:
-        flat, w = trilinear_corners(x, lo, hi, resolution)
-        inside = (gather_rows(grid.to(x.dtype), flat) * w).sum(-1)
+        inside = _blend_values(grid, *trilinear_corners(x, lo, hi, resolution))
     else:
         inside = _NodeGradientBlend.apply(x, grid, node_grad, lo, hi, resolution)
     beyond = torch.maximum(lo - x, x - hi).clamp_min(0)  # [N, 3], zero inside the box

@@ -10,8 +10,8 @@ from imavatar.errors import ImavatarError
 from imavatar.fields.geometry import GeometryField
 from imavatar.fields.presets import GeometryConfig
 from imavatar.fields.template_prior import CORNERS, template_box
-from imavatar.fields.template_sdf import (TemplateSDF, bake_parts, bake_signed_distance, bake_union, grid_lookup, loop_smoothed, node_gradients,
-                                        mesh_components)
+from imavatar.fields.template_sdf import (TemplateSDF, bake_parts, bake_signed_distance, bake_union, grid_lookup,
+                                        loop_smoothed, mesh_components, node_gradients)
 from imavatar.morphable.head import MorphableHead
 from imavatar.morphable.subject import resolve_subject
 from imavatar.morphable.template_surface import TemplateSurface
@@ -110,23 +110,19 @@ def test_a_checkpoint_from_before_the_part_grids_loads_with_none(sphere_sdf):
         assert loaded.part_grid.shape[0] == 0 and torch.equal(loaded(x), sphere_sdf(x))
 
 
-def test_grid_normals_follow_the_surface_and_the_field_grows_outside_the_box(sphere_sdf, sphere):
-    pts, normals, _, _ = sphere.sample(2000, torch.Generator().manual_seed(1))
-    x = pts.clone().requires_grad_(True)
-    grad, = torch.autograd.grad(sphere_sdf(x).sum(), x)
-    angle = torch.rad2deg(torch.acos(torch.nn.functional.cosine_similarity(grad, normals, -1).clamp(-1, 1)))
-    assert float(angle.mean()) < 2.0  # measured 1.2 deg
-    far = torch.tensor([[2.0, 0.0, 0.0], [0.0, -3.0, 0.0]])
-    with torch.no_grad():
-        out = sphere_sdf(far)
-    assert torch.allclose(out, far.norm(dim=-1) - RADIUS, atol=1e-3)  # box distance + the face's value
-
-
 def _normal_error_deg(field, sphere) -> float:
     pts, normals, _, _ = sphere.sample(2000, torch.Generator().manual_seed(1))
     x = pts.clone().requires_grad_(True)
     grad, = torch.autograd.grad(field(x).sum(), x)
     return float(torch.rad2deg(torch.acos(torch.nn.functional.cosine_similarity(grad, normals, -1).clamp(-1, 1))).mean())
+
+
+def test_grid_normals_follow_the_surface_and_the_field_grows_outside_the_box(sphere_sdf, sphere):
+    assert _normal_error_deg(sphere_sdf, sphere) < 2.0  # measured 1.2 deg
+    far = torch.tensor([[2.0, 0.0, 0.0], [0.0, -3.0, 0.0]])
+    with torch.no_grad():
+        out = sphere_sdf(far)
+    assert torch.allclose(out, far.norm(dim=-1) - RADIUS, atol=1e-3)  # box distance + the face's value
 
 
 def test_node_gradients_give_the_same_values_and_smoother_normals_than_the_cells(sphere_sdf, sphere):
@@ -177,7 +173,7 @@ def test_node_gradient_blend_is_the_slow_blend_of_central_differences_and_differ
     def grad_at(y):
         y = y.detach().requires_grad_(True)
         return torch.autograd.grad(grid_lookup(grid, lo.double(), hi.double(), R, y, G.reshape(-1, 3)).sum(), y)[0]
-    fd = (grad_at(x + eps * v) - grad_at(x - eps * v)) / (2 * eps)  # H v, H symmetric here only approximately
+    fd = (grad_at(x + eps * v) - grad_at(x - eps * v)) / (2 * eps)  # J v, J the blended gradient's Jacobian
     jv = torch.stack([torch.autograd.grad(grad[:, k].sum(), x, retain_graph=True)[0] for k in range(3)], 1)
     assert torch.allclose(torch.einsum("nkd,nd->nk", jv, v), fd, atol=1e-5)
     assert torch.allclose(hv, torch.einsum("nkd,nk->nd", jv, v), atol=1e-9)
