@@ -58,6 +58,9 @@ class GeometryConfig:
     """the template sdf's derivative (its normals): 'cell' the derivative of the trilinear blend (what
     checkpoints written before this choice used), 'node' the blend of the grid's node gradients
     (fields/template_sdf.py)"""
+    template_sdf_face: float = 0.0
+    """with template_sdf_parts: the inner face on a finer grid of its own, its cell this fraction of the
+    main grid's (0 = none, what checkpoints written before it have)"""
     softplus_beta: float = 100.0
     """sharpness of the MLP's Softplus (IDR's 100: nearly a ReLU, whose gradient, the normal, changes
     abruptly across each unit's kink; a residual over the template sdf can be smoother)"""

@@ -16,7 +16,10 @@ smooth normals the template's renders show rather than its facets' (with both an
 prior sampled on the surface, untrained 5.31 deg; benchmarks/README.md). Optionally (`gradient`
 'node') the field's derivative is the trilinear blend of the grid's node gradients rather than the
 derivative of the trilinear blend, which jumps at every cell face (untrained 5.11 deg; on the plain
-head's rest pose 1.74 against 3.36).
+head's rest pose 1.74 against 3.36). Optionally (`face`) the inner face (the box of the brow, eye,
+nose and mouth landmarks, and the mouth's depth behind them) gets a finer grid of its own that
+replaces the main one there, fading into it over a margin: the lips' contact, the mouth corners and
+the eyelids are thinner than a main cell.
 
 Node values are exact near the surface (the signed distance to the tangent plane of the
 nearest of 200k surface samples, which is the surface's distance within the sample spacing)
@@ -38,6 +41,10 @@ BAND_CELLS = 3.0  # nodes within this many cells (plus an edge length) of the su
 SMALL_PART = 0.35  # parts narrower than this fraction of the template's box get a grid of their own
 PART_CELL = 0.25  # a small part's grid cell, as a fraction of the main grid's
 PART_PAD = 0.3  # a small part's box margin, as a fraction of its size
+FACE_LANDMARKS = slice(17, 68)  # brows, nose, eyes and mouth of the 68 (not the jaw line)
+FACE_PAD = 0.15  # the face grid's margin around those landmarks, as a fraction of their extent
+FACE_DEPTH = 0.5  # how far behind the landmarks the face box reaches (the mouth's inside), a fraction of their width
+FACE_RAMP = 2.0  # main cells over which the face grid fades into the main grid inside its box faces
 
 
 def bake_signed_distance(surface: TemplateSurface, lo: np.ndarray, hi: np.ndarray, resolution: int,
@@ -147,14 +154,16 @@ def small_part_box(verts: np.ndarray, main_cell: float) -> tuple[np.ndarray, np.
 
 
 def bake_parts(vertices: Tensor, faces: Tensor, lo: np.ndarray, hi: np.ndarray, resolution: int,
-               n_dense: int = 200_000, smooth: int = 0) -> tuple[Tensor, tuple]:
+               n_dense: int = 200_000, smooth: int = 0, face_box: tuple | None = None) -> tuple:
     """A template of closed parts -> (main grid [R, R, R] over [lo, hi], small parts).
 
     The union of the large parts (the skin) is baked on the main grid; each small part (an eyeball:
     narrower than SMALL_PART of the box) on its own finer grid over its own box, and TemplateSDF
     takes the minimum when it is queried. Trilinear blending of one grid's min() rounds the crease
     where an eyeball leaves the skin over a cell, and the eyelid margins' normals with it.
-    small parts: (grids [P, r, r, r], lo [P, 3], hi [P, 3]), every part at the largest resolution r."""
+    small parts: (grids [P, r, r, r], lo [P, 3], hi [P, 3]), every part at the largest resolution r.
+    face_box (lo [3], hi [3], resolution): the large parts are baked on it too, a third item
+    (grid [r, r, r], lo [3], hi [3]) of the result."""
     main_cell = float(((hi - lo) / (resolution - 1)).max())
     big, small = [], []  # faces of the large parts; (own vertices, local faces) of the small ones
     for idx in mesh_components(faces.cpu().numpy()):
@@ -169,8 +178,25 @@ def bake_parts(vertices: Tensor, faces: Tensor, lo: np.ndarray, hi: np.ndarray, 
     res = max((r for _, _, r in boxes), default=2)
     grids = [_bake_part(v, local, plo, phi, res, 20_000, smooth) for (v, local), (plo, phi, _) in zip(small, boxes)]
     stack = lambda xs, shape: torch.stack(xs) if xs else torch.zeros(shape)  # noqa: E731
-    return main, (stack(grids, (0, res, res, res)), stack([torch.from_numpy(b[0]) for b in boxes], (0, 3)).float(),
-                  stack([torch.from_numpy(b[1]) for b in boxes], (0, 3)).float())
+    parts = (stack(grids, (0, res, res, res)), stack([torch.from_numpy(b[0]) for b in boxes], (0, 3)).float(),
+             stack([torch.from_numpy(b[1]) for b in boxes], (0, 3)).float())
+    if face_box is None:
+        return main, parts
+    flo, fhi, fres = face_box
+    face = bake_union(vertices, torch.cat(big), flo, fhi, fres, n_dense, smooth)
+    return main, parts, (face, torch.from_numpy(flo).float(), torch.from_numpy(fhi).float())
+
+
+def face_grid_box(landmarks: np.ndarray, main_cell: float, cell: float) -> tuple[np.ndarray, np.ndarray, int]:
+    """Canonical landmarks [68, 3] (+z the face's front) -> the face grid's lo [3], hi [3] and resolution,
+    its cell `cell` times the main grid's along the box's longest side."""
+    pts = landmarks[FACE_LANDMARKS]
+    size = pts.max(0) - pts.min(0)
+    pad = FACE_PAD * float(size.max()) + FACE_RAMP * main_cell  # the fade lies outside the landmarks
+    lo, hi = pts.min(0) - pad, pts.max(0) + pad
+    lo[2] = min(lo[2], pts[:, 2].min() - FACE_DEPTH * float(size[0]))
+    res = int(np.ceil(float((hi - lo).max()) / (cell * main_cell))) + 1
+    return lo, hi, res
 
 
 def loop_smoothed(vertices: Tensor, faces: Tensor, levels: int) -> tuple[Tensor, Tensor]:
@@ -188,9 +214,11 @@ def loop_smoothed(vertices: Tensor, faces: Tensor, levels: int) -> tuple[Tensor,
     return torch.from_numpy(v).to(vertices), torch.from_numpy(f).to(faces)
 
 
-def bake_head(head, resolution: int, parts: bool = False, smooth: int = 0) -> tuple:
+def bake_head(head, resolution: int, parts: bool = False, smooth: int = 0, face: float = 0.0) -> tuple:
     """The head's canonical template (Loop-subdivided `smooth` times) -> grid [R, R, R], lo [3], hi [3]
-    and, with parts, the small parts' grids (bake_parts; without, every part is on the main grid).
+    and, with parts, the small parts' grids (bake_parts; without, every part is on the main grid) and,
+    with face > 0 (parts only; a head without landmarks has none), the face grid at `face` times the
+    main cell.
     A few seconds at 128^3 (5-12 s with smoothing). The box is the unsmoothed template's, as the
     deformation prior's is."""
     with torch.no_grad():
@@ -199,8 +227,14 @@ def bake_head(head, resolution: int, parts: bool = False, smooth: int = 0) -> tu
     box = torch.from_numpy(lo), torch.from_numpy(hi)
     if not parts:
         return (bake_union(verts, head.faces, lo, hi, resolution, smooth=smooth), *box)
-    main, small = bake_parts(verts, head.faces, lo, hi, resolution, smooth=smooth)
-    return main, *box, small
+    face_box = None
+    if face > 0 and getattr(getattr(head, "spec", None), "has_landmarks", False):
+        with torch.no_grad():
+            landmarks = head.landmarks(verts[None], "the template sdf's face grid")[0]
+        main_cell = float(((hi - lo) / (resolution - 1)).max())
+        face_box = face_grid_box(landmarks.double().cpu().numpy(), main_cell, face)
+    main, *rest = bake_parts(verts, head.faces, lo, hi, resolution, smooth=smooth, face_box=face_box)
+    return (main, *box, *rest)
 
 
 SDF_GRADIENTS = ("cell", "node")
@@ -265,13 +299,22 @@ def grid_lookup(grid: Tensor, lo: Tensor, hi: Tensor, resolution: int, x: Tensor
     return inside + torch.where(outside, (beyond.pow(2).sum(-1) + 1e-20).sqrt(), torch.zeros_like(inside))
 
 
+def box_fade(x: Tensor, lo: Tensor, hi: Tensor, ramp: float) -> Tensor:
+    """x [N, 3] -> [N] weight of a box's own grid: 0 outside [lo, hi], 1 deeper inside than ramp, a
+    smoothstep per axis between (so the blended field's gradient stays continuous)."""
+    t = (torch.minimum(x - lo.to(x), hi.to(x) - x) / ramp).clamp(0, 1)
+    return (t * t * (3 - 2 * t)).prod(-1)
+
+
 class TemplateSDF(nn.Module):
     """A resolution^3 grid of signed distances, and the template's small parts on finer grids of
-    their own, the field being their minimum (persistent buffers, so a checkpoint carries them).
+    their own, the field being their minimum, and the inner face on a finer grid that replaces the
+    main one there (persistent buffers, so a checkpoint carries them).
 
-    bake: () -> (grid [R, R, R], lo [3], hi [3][, small parts (grids [P, r, r, r], lo [P, 3], hi [P, 3])]),
-    called on first use unless a state dict was loaded first, so loading a checkpoint does not pay
-    the bake. Checkpoints from before the part grids (one grid) load with no parts.
+    bake: () -> (grid [R, R, R], lo [3], hi [3][, small parts (grids [P, r, r, r], lo [P, 3], hi [P, 3])
+    [, face (grid [f, f, f], lo [3], hi [3])]]), called on first use unless a state dict was loaded
+    first, so loading a checkpoint does not pay the bake. Checkpoints from before the part grids (one
+    grid) load with no parts, those from before the face grid with none.
     gradient (SDF_GRADIENTS): 'cell', the derivative of the trilinear blend; 'node', the blend of the
     grids' node gradients (derived from the grids when first needed, not stored)."""
 
@@ -285,8 +328,9 @@ class TemplateSDF(nn.Module):
         self.register_buffer("lo", torch.zeros(3))
         self.register_buffer("hi", torch.ones(3))
         self._set_parts(torch.zeros(0, 8), torch.zeros(0, 3), torch.zeros(0, 3))
+        self._set_face(torch.zeros(0), torch.zeros(3), torch.zeros(3))
         self._bake = bake
-        self._node_grads: tuple | None = None  # (main [R^3, 3], parts [P, r^3, 3]) once derived
+        self._node_grads: tuple | None = None  # (main [R^3, 3], parts [P, r^3, 3], face [f^3, 3] | None)
         self.register_load_state_dict_post_hook(lambda module, keys: module._loaded())
         self.register_state_dict_pre_hook(lambda module, prefix, keep_vars: module.ensure())
 
@@ -295,9 +339,20 @@ class TemplateSDF(nn.Module):
         self._node_grads = None
 
     def _set_parts(self, grids: Tensor, lo: Tensor, hi: Tensor) -> None:
-        self.register_buffer("part_grid", grids.flatten(1).float().contiguous())  # [P, r^3]
-        self.register_buffer("part_lo", lo.float().reshape(-1, 3))  # [P, 3]
-        self.register_buffer("part_hi", hi.float().reshape(-1, 3))  # [P, 3]
+        dtype = self.grid.dtype  # a module moved to float64 before its bake keeps it
+        self.register_buffer("part_grid", grids.flatten(1).to(dtype).contiguous())  # [P, r^3]
+        self.register_buffer("part_lo", lo.to(dtype).reshape(-1, 3))  # [P, 3]
+        self.register_buffer("part_hi", hi.to(dtype).reshape(-1, 3))  # [P, 3]
+
+    def _set_face(self, grid: Tensor, lo: Tensor, hi: Tensor) -> None:
+        dtype = self.grid.dtype
+        self.register_buffer("face_grid", grid.reshape(-1).to(dtype).contiguous())  # [f^3], empty: no face grid
+        self.register_buffer("face_lo", lo.to(dtype).reshape(3))
+        self.register_buffer("face_hi", hi.to(dtype).reshape(3))
+
+    @property
+    def face_resolution(self) -> int:
+        return round(self.face_grid.numel() ** (1 / 3))
 
     @property
     def part_resolution(self) -> int:
@@ -310,12 +365,17 @@ class TemplateSDF(nn.Module):
             state_dict.update(zip(keys, (torch.zeros(0, 8), torch.zeros(0, 3), torch.zeros(0, 3))))
         if all(k in state_dict for k in keys):
             self._set_parts(*(torch.zeros_like(state_dict[k]) for k in keys))
+        keys = [prefix + k for k in ("face_grid", "face_lo", "face_hi")]
+        if all(k not in state_dict for k in keys):  # written before the face grid
+            state_dict.update(zip(keys, (torch.zeros(0), torch.zeros(3), torch.zeros(3))))
+        if prefix + "face_grid" in state_dict:
+            self._set_face(torch.zeros_like(state_dict[prefix + "face_grid"]), torch.zeros(3), torch.zeros(3))
         super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
 
     @classmethod
     def from_head(cls, head, resolution: int = 128, parts: bool = False, smooth: int = 0,
-                  gradient: str = "cell") -> "TemplateSDF":
-        return cls(resolution, lambda: bake_head(head, resolution, parts, smooth), gradient)
+                  gradient: str = "cell", face: float = 0.0) -> "TemplateSDF":
+        return cls(resolution, lambda: bake_head(head, resolution, parts, smooth, face), gradient)
 
     @torch.no_grad()
     def ensure(self) -> None:
@@ -329,25 +389,44 @@ class TemplateSDF(nn.Module):
         self.grid.copy_(grid.reshape(-1))
         self.lo.copy_(lo)
         self.hi.copy_(hi)
+        dev = self.grid.device
         if len(baked) > 3:
-            dev = self.grid.device
             self._set_parts(*(t.to(dev) for t in baked[3]))
+        if len(baked) > 4:
+            self._set_face(*(t.to(dev) for t in baked[4]))
 
-    def node_grads(self) -> tuple[Tensor, list]:
-        """'node' gradients: main grid [R^3, 3], parts [r^3, 3] each (derived once per bake, load or device)."""
+    def node_grads(self) -> tuple[Tensor, list, Tensor | None]:
+        """'node' gradients: main grid [R^3, 3], parts [r^3, 3] each, face grid [f^3, 3] or None (derived once
+        per bake, load or device)."""
         self.ensure()
         if self._node_grads is None or self._node_grads[0].device != self.grid.device:
-            r = self.part_resolution
+            r, f = self.part_resolution, self.face_resolution
             self._node_grads = (node_gradients(self.grid, self.lo, self.hi, self.resolution),
                                 [node_gradients(self.part_grid[p], self.part_lo[p], self.part_hi[p], r)
-                                 for p in range(self.part_grid.shape[0])])
+                                 for p in range(self.part_grid.shape[0])],
+                                node_gradients(self.face_grid, self.face_lo, self.face_hi, f) if f else None)
         return self._node_grads
+
+    def _with_face(self, sdf: Tensor, x: Tensor, node_grad: Tensor | None) -> Tensor:
+        """The main grid's sdf [N] at x [N, 3] -> with the face grid's values inside its box, faded in over
+        FACE_RAMP main cells from its faces (only the points inside look it up)."""
+        f = self.face_resolution
+        if not f:
+            return sdf
+        ramp = FACE_RAMP * float(((self.hi - self.lo) / (self.resolution - 1)).max())
+        w = box_fade(x, self.face_lo, self.face_hi, ramp)
+        idx = (w.detach() > 0).nonzero()[:, 0]
+        if not len(idx):
+            return sdf
+        face = grid_lookup(self.face_grid, self.face_lo, self.face_hi, f, x[idx], node_grad)
+        return sdf + torch.zeros_like(sdf).index_put((idx,), w[idx] * (face - sdf[idx]))
 
     def forward(self, x: Tensor) -> Tensor:
         """x: [N, 3] -> sdf [N] (differentiable in x)"""
         self.ensure()
-        main_grad, part_grads = self.node_grads() if self.gradient == "node" else (None, [None] * len(self.part_grid))
-        sdf = grid_lookup(self.grid, self.lo, self.hi, self.resolution, x, main_grad)
+        main_grad, part_grads, face_grad = (self.node_grads() if self.gradient == "node"
+                                            else (None, [None] * len(self.part_grid), None))
+        sdf = self._with_face(grid_lookup(self.grid, self.lo, self.hi, self.resolution, x, main_grad), x, face_grad)
         r = self.part_resolution
         for p in range(self.part_grid.shape[0]):
             sdf = torch.minimum(sdf, grid_lookup(self.part_grid[p], self.part_lo[p], self.part_hi[p], r, x,

@@ -67,7 +67,8 @@ class ImplicitAvatar(HeadDriven):
         if self.config.geometry.template_sdf > 0 and isinstance(self.geometry, GeometryField):
             g = self.config.geometry
             self.geometry.attach_prior(TemplateSDF.from_head(head, g.template_sdf, g.template_sdf_parts,
-                                                             g.template_sdf_smooth, g.template_sdf_gradient))
+                                                             g.template_sdf_smooth, g.template_sdf_gradient,
+                                                             g.template_sdf_face))
 
     @classmethod
     def from_preset(cls, head: MorphableHead, name: str = "cpu", latent_dim: int = 0,

@@ -16,7 +16,8 @@ INITS = ("template", "sphere")
 # options added after checkpoints were first written, with the values those runs had
 LEGACY = {"init": "sphere", "flame_distance_weight": 0.0, "lr_warmup": 0, "deformation_init": "distill",
           "grad_clip": 0.0, "geometry_init": "fit", "template_prior_sampling": "vertex", "template_sdf_smooth": 0,
-          "template_sdf_parts": False, "template_sdf_gradient": "cell"}
+          "template_sdf_parts": False, "template_sdf_gradient": "cell",
+          "template_sdf_face": 0.0}
 DEFORMATION_INITS = ("prior", "distill")
 GEOMETRY_INITS = ("prior", "fit")
 FLAT_TRACING = ("mesh_refresh_every", "mesh_resolution")  # TracerConfig fields that configs held before `tracing`
@@ -106,6 +107,12 @@ class TrainConfig:
     gradients ('node'), or the derivative of the trilinear blend of its values ('cell', which jumps at
     every cell face: untrained 3.36 against 1.74 deg normal error at the plain built-in head's rest
     pose, 3.40 against 2.52 on its test split)"""
+    template_sdf_face: float = 0.5
+    """'prior' sdf start (with --template-sdf-parts): the inner face (brows, eyes, nose, mouth and the
+    mouth's inside) on a grid of its own whose cell is this fraction of the main grid's, replacing the
+    main grid there: the lips' contact and the eyelids are thinner than a 128^3 cell (untrained test
+    normal error 4.38 against 5.11 deg on the detailed demo subject, 2.26 against 2.52 on the plain
+    head; 0 = none; benchmarks/README.md)"""
     init_geometry_steps: int = 600
     """Adam steps of the template fit of the sdf ('fit' only; 3-minute runs: 21.4 dB test face PSNR
     after 600 steps against 19.8 after 200)"""
@@ -182,6 +189,9 @@ class TrainConfig:
             raise ImavatarError(f"--resolution must be >= 1 (or 0 for the dataset's), got {self.resolution}")
         if not 0 <= self.template_sdf_smooth <= 3:  # each level has 4x the faces: 3 is ~440k on the built-in head
             raise ImavatarError(f"--template-sdf-smooth must be 0-3 Loop levels, got {self.template_sdf_smooth}")
+        if not 0 <= self.template_sdf_face <= 1:
+            raise ImavatarError(f"--template-sdf-face must be in [0, 1] (the face grid's cell as a fraction of the "
+                                f"main grid's; 0 = none), got {self.template_sdf_face}")
         if self.albedo_smoothness_weight < 0:
             raise ImavatarError(f"--albedo-smoothness-weight must be >= 0 (0 = off), got {self.albedo_smoothness_weight}")
         for name in ("init_geometry_steps", "init_deformation_steps", "lr_warmup"):

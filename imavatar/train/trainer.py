@@ -103,6 +103,7 @@ class Trainer:
                 fields.geometry.template_sdf_parts = cfg.template_sdf_parts
                 fields.geometry.template_sdf_smooth = cfg.template_sdf_smooth
                 fields.geometry.template_sdf_gradient = cfg.template_sdf_gradient
+                fields.geometry.template_sdf_face = cfg.template_sdf_face if cfg.template_sdf_parts else 0.0
                 fields.geometry.residual_scale = cfg.sdf_residual_scale
                 fields.geometry.softplus_beta = cfg.sdf_residual_beta
         self.avatar = build_avatar(self.spec, cfg.preset, device=self.device, method=cfg.method, fields=fields)

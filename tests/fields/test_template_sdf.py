@@ -10,7 +10,7 @@ from imavatar.errors import ImavatarError
 from imavatar.fields.geometry import GeometryField
 from imavatar.fields.presets import GeometryConfig
 from imavatar.fields.template_prior import CORNERS, template_box
-from imavatar.fields.template_sdf import (TemplateSDF, bake_parts, bake_signed_distance, bake_union, grid_lookup,
+from imavatar.fields.template_sdf import (FACE_LANDMARKS, TemplateSDF, bake_parts, box_fade, bake_signed_distance, bake_union, grid_lookup,
                                         loop_smoothed, mesh_components, node_gradients)
 from imavatar.morphable.head import MorphableHead
 from imavatar.morphable.subject import resolve_subject
@@ -177,6 +177,150 @@ def test_node_gradient_blend_is_the_slow_blend_of_central_differences_and_differ
     jv = torch.stack([torch.autograd.grad(grad[:, k].sum(), x, retain_graph=True)[0] for k in range(3)], 1)
     assert torch.allclose(torch.einsum("nkd,nd->nk", jv, v), fd, atol=1e-5)
     assert torch.allclose(hv, torch.einsum("nkd,nk->nd", jv, v), atol=1e-9)
+
+
+CAP_LO, CAP_HI = torch.tensor([-0.2, -0.2, 0.2]), torch.tensor([0.2, 0.2, 0.5])  # a box around the sphere's +z cap
+
+
+def _sphere_nodes(lo, hi, resolution: int) -> torch.Tensor:
+    """The exact distance to the sphere at a grid's nodes -> [R, R, R] (the grids alone, no facets)."""
+    axes = [torch.linspace(float(lo[d]), float(hi[d]), resolution) for d in range(3)]
+    return torch.stack(torch.meshgrid(*axes, indexing="ij"), -1).norm(dim=-1) - RADIUS
+
+
+@pytest.fixture(scope="module", params=["cell", "node"])
+def capped(request):
+    """The sphere on a coarse main grid, with and without a 4x finer grid over its +z cap."""
+    lo, hi = torch.full((3,), -0.48), torch.full((3,), 0.48)
+    main = _sphere_nodes(lo, hi, 20)
+    box = (lo, hi)
+    empty = (torch.zeros(0, 2, 2, 2), torch.zeros(0, 3), torch.zeros(0, 3))
+    cap = _sphere_nodes(CAP_LO, CAP_HI, 33)
+    plain = TemplateSDF(20, lambda: (main, *box), request.param)
+    faced = TemplateSDF(20, lambda: (main, *box, empty, (cap, CAP_LO, CAP_HI)), request.param)
+    return plain, faced
+
+
+def test_box_fade_is_zero_outside_one_deep_inside_and_smooth():
+    lo, hi = torch.zeros(3, dtype=torch.float64), torch.ones(3, dtype=torch.float64)
+    x = (torch.rand(2000, 3, generator=torch.Generator().manual_seed(0), dtype=torch.float64) * 1.4 - 0.2)
+    w = box_fade(x, lo, hi, 0.1)
+    outside = ((x < lo) | (x > hi)).any(-1)
+    deep = ((x > 0.1) & (x < 0.9)).all(-1)
+    assert (w[outside] == 0).all() and (w[deep] == 1).all() and ((w >= 0) & (w <= 1)).all()
+    assert torch.autograd.gradcheck(lambda y: box_fade(y, lo, hi, 0.1), (x[:50].clone().requires_grad_(True),))
+
+
+def test_the_face_grid_replaces_the_main_grid_in_its_box_and_fades_into_it(capped):
+    plain, faced = capped
+    x = (torch.rand(6000, 3, generator=torch.Generator().manual_seed(5)) * 2 - 1) * 0.6
+    with torch.no_grad():
+        a, b = plain(x), faced(x)
+    outside = ((x < CAP_LO) | (x > CAP_HI)).any(-1)
+    assert torch.equal(a[outside], b[outside])  # beyond its box the face grid is not looked at
+    assert faced.face_resolution == 33 and plain.face_resolution == 0
+    # on the cap, deeper than the fade: the fine grid's normals (the coarse main grid's cells are 0.05)
+    normals = torch.nn.functional.normalize(torch.randn(20000, 3, generator=torch.Generator().manual_seed(6)), dim=-1)
+    pts = RADIUS * normals
+    ramp = 2.0 * float(((plain.hi - plain.lo) / 19).max())
+    deep = ((pts > CAP_LO + ramp) & (pts < CAP_HI - ramp)).all(-1)
+    errors = []
+    for field in (plain, faced):
+        p = pts[deep].clone().requires_grad_(True)
+        grad, = torch.autograd.grad(field(p).sum(), p)
+        errors.append(float(torch.rad2deg(torch.acos(torch.nn.functional.cosine_similarity(
+            grad, normals[deep], -1).clamp(-1, 1))).mean()))
+    # measured on 438 cap points (cell / node gradients): 2.6 / 0.083 deg on the main grid, 0.65 / 0.0021 with the
+    # cap's grid
+    assert errors[1] < 0.5 * errors[0]
+    # the fade keeps the field and its gradient continuous across the box's faces
+    for axis, side in ((0, CAP_HI[0]), (2, CAP_LO[2])):
+        base = torch.tensor([0.05, -0.03, 0.35]).repeat(2, 1)
+        base[0, axis], base[1, axis] = side - 1e-5, side + 1e-5
+        p = base.clone().requires_grad_(True)
+        value = faced(p)
+        grad, = torch.autograd.grad(value.sum(), p)
+        value = value.detach()
+        assert abs(float(value[0] - value[1])) < 1e-4 and float((grad[0] - grad[1]).norm()) < 1e-2, (axis, value, grad)
+
+
+def test_the_face_grid_is_differentiable_twice(capped):
+    """Second derivatives against finite differences of the first: in the fade with 'cell' gradients,
+    whose values and gradients agree; with 'node' ones deeper than the fade (in the fade its term
+    (face - main) grad w changes at the values' own rate, which the node gradients approximate)."""
+    import copy
+
+    faced = copy.deepcopy(capped[1])
+    faced.ensure()
+    faced = faced.double()
+    ramp = 2.0 * float(((faced.hi - faced.lo) / 19).max())
+    if faced.gradient == "cell":  # in the fade (off both grids' cell faces)
+        x = torch.tensor([[0.183, 0.013, 0.377], [0.021, -0.187, 0.362], [0.047, 0.052, 0.213]], dtype=torch.float64)
+    else:
+        x = torch.tensor([[0.013, 0.027, 0.377], [-0.061, 0.042, 0.362]], dtype=torch.float64)
+        assert (box_fade(x, faced.face_lo, faced.face_hi, ramp) == 1).all()
+    v = torch.randn(x.shape, dtype=torch.float64, generator=torch.Generator().manual_seed(1))
+
+    def grad_at(y):
+        y = y.detach().requires_grad_(True)
+        return torch.autograd.grad(faced(y).sum(), y)[0]
+    eps = 1e-6
+    fd = (grad_at(x + eps * v) - grad_at(x - eps * v)) / (2 * eps)  # J v, J the gradient's Jacobian
+    y = x.clone().requires_grad_(True)
+    grad, = torch.autograd.grad(faced(y).sum(), y, create_graph=True)
+    jac = torch.stack([torch.autograd.grad(grad[:, k].sum(), y, retain_graph=True)[0] for k in range(3)], 1)
+    assert torch.allclose(torch.einsum("nkd,nd->nk", jac, v), fd, atol=1e-5)
+
+
+def test_the_heads_face_grid_covers_its_inner_face_and_sharpens_its_normals():
+    head = MorphableHead(resolve_subject("builtin:0"))
+    plain = TemplateSDF.from_head(head, resolution=64, parts=True, gradient="node")
+    faced = TemplateSDF.from_head(head, resolution=64, parts=True, gradient="node", face=0.5)
+    faced.ensure()
+    with torch.no_grad():
+        landmarks = head.landmarks(head.canonical_mesh()[None])[0][FACE_LANDMARKS]
+    assert ((landmarks > faced.face_lo) & (landmarks < faced.face_hi)).all()
+    main_cell = float(((faced.hi - faced.lo) / 63).max())
+    face_cell = float(((faced.face_hi - faced.face_lo) / (faced.face_resolution - 1)).max())
+    assert abs(face_cell / main_cell - 0.5) < 0.03
+    # the skin's samples over the inner face (the landmarks' box, front-facing), visible ones only
+    surface = TemplateSurface.from_head(head, n_dense=20_000)
+    pts, _, face, bary = surface.sample(20000, torch.Generator().manual_seed(3))
+    normals = torch.nn.functional.normalize(surface.interpolate(surface.vertex_normals, face, bary), dim=-1)
+    inner = ((pts > landmarks.min(0).values) & (pts < landmarks.max(0).values)).all(-1) & (normals[:, 2] > 0.5)
+    errors = []
+    for field in (plain, faced):
+        p = pts[inner].clone().requires_grad_(True)
+        f = field(p)
+        grad, = torch.autograd.grad(f.sum(), p)
+        on = f.detach().abs() < 2e-3  # not the skin hidden inside an eyeball or behind the lips
+        errors.append(torch.rad2deg(torch.acos(torch.nn.functional.cosine_similarity(
+            grad[on], normals[inner][on], -1).clamp(-1, 1))))
+    # measured at 64^3, the face grid at half its cell: 5.27 against 2.08 deg (699 and 776 samples on the surface)
+    assert float(errors[1].mean()) < 0.8 * float(errors[0].mean())
+
+
+def test_a_head_without_landmarks_gets_no_face_grid():
+    from types import SimpleNamespace
+
+    head = MorphableHead(resolve_subject("builtin:0"))
+    bare = SimpleNamespace(spec=SimpleNamespace(has_landmarks=False), canonical_mesh=head.canonical_mesh,
+                           faces=head.faces, landmarks=lambda *a: pytest.fail("no landmarks to read"))
+    field = TemplateSDF.from_head(bare, resolution=24, parts=True, face=0.5)
+    field.ensure()
+    assert field.face_resolution == 0
+
+
+def test_a_face_grid_travels_in_the_state_dict_and_old_ones_load_without(capped):
+    _, faced = capped
+    x = torch.rand(300, 3) * 0.8 - 0.4
+    loaded = TemplateSDF(20, lambda: pytest.fail("loading must not bake"), faced.gradient)
+    loaded.load_state_dict(faced.state_dict())
+    old = TemplateSDF(20, lambda: pytest.fail("loading must not bake"), faced.gradient)
+    old.load_state_dict({k: v for k, v in faced.state_dict().items() if not k.startswith("face_")})
+    with torch.no_grad():
+        assert loaded.face_resolution == 33 and torch.equal(loaded(x), faced(x))
+        assert old.face_resolution == 0 and torch.equal(old(x), capped[0](x))
 
 
 def test_attached_prior_is_the_field_until_the_network_learns(sphere_sdf):

@@ -99,6 +99,7 @@ def test_every_init_trains_saves_resumes_and_evaluates(tiny_dataset, tmp_path, i
         assert (avatar.geometry.prior is not None) == has_sdf
         assert not has_sdf or (avatar.geometry.prior.part_grid.shape[0] > 0) == parts  # the eyeballs' own grids
         assert not has_sdf or avatar.geometry.prior.gradient == cfg.template_sdf_gradient
+        assert not has_sdf or (avatar.geometry.prior.face_resolution > 0) == parts  # the face grid comes with parts
         assert avatar.geometry.activation.beta == (cfg.sdf_residual_beta if has_sdf else 100.0)
     x = torch.rand(64, 3) * 0.6 - 0.3
     with torch.no_grad():
@@ -122,20 +123,22 @@ def test_sphere_init_keeps_the_papers_start(tiny_dataset, tmp_path):
 def test_checkpoints_without_the_new_options_keep_their_old_behaviour():
     old = TrainConfig().to_dict()
     for key in ("init", "flame_distance_weight", "lr_warmup", "deformation_init", "grad_clip", "geometry_init",
-                "template_prior_sampling", "template_sdf_smooth", "template_sdf_parts", "template_sdf_gradient"):
+                "template_prior_sampling", "template_sdf_smooth", "template_sdf_parts", "template_sdf_gradient",
+                "template_sdf_face"):
         old.pop(key)
     cfg = TrainConfig.from_dict(old)
     assert (cfg.init, cfg.flame_distance_weight, cfg.lr_warmup, cfg.deformation_init, cfg.grad_clip,
             cfg.geometry_init, cfg.template_prior_sampling, cfg.template_sdf_smooth, cfg.template_sdf_parts,
-            cfg.template_sdf_gradient) == ("sphere", 0.0, 0, "distill", 0.0, "fit", "vertex", 0, False, "cell")
+            cfg.template_sdf_gradient, cfg.template_sdf_face) == ("sphere", 0.0, 0, "distill", 0.0, "fit", "vertex", 0,
+                                                                  False, "cell", 0.0)
     assert TrainConfig.from_dict(TrainConfig().to_dict()) == TrainConfig()
     # the architecture a checkpoint stored before the prior's sampling was a choice: nearest vertices
     stored = preset("cpu").to_dict()
     del stored["deformation"]["prior_sampling"], stored["geometry"]["template_sdf_smooth"]
-    del stored["geometry"]["template_sdf_gradient"]
+    del stored["geometry"]["template_sdf_gradient"], stored["geometry"]["template_sdf_face"]
     old_fields = FieldsConfig.from_dict(stored)
     assert old_fields.deformation.prior_sampling == "vertex" and old_fields.geometry.template_sdf_smooth == 0
-    assert old_fields.geometry.template_sdf_gradient == "cell"
+    assert old_fields.geometry.template_sdf_gradient == "cell" and old_fields.geometry.template_sdf_face == 0.0
 
 
 def test_flat_configs_map_to_the_nested_tracer_settings():
@@ -167,6 +170,7 @@ def test_bad_init_is_one_clear_line():
                                          (dict(template_sdf_smooth=5), "--template-sdf-smooth must be 0-3"),
                                          (dict(template_prior_sampling="node"), "--template-prior-sampling must be"),
                                          (dict(template_sdf_gradient="cubic"), "--template-sdf-gradient must be one of"),
+                                         (dict(template_sdf_face=2.0), "--template-sdf-face must be in"),
                                          (dict(albedo_smoothness_weight=-1.0), "--albedo-smoothness-weight"),
                                          (dict(albedo_smoothness_points=0), "--albedo-smoothness-points must be >= 1"),
                                          (dict(albedo_smoothness_radius=0.0), "--albedo-smoothness-radius must be")])
