@@ -8,7 +8,9 @@ minutes of training (evaluation time excluded), evaluates --eval-frames evenly s
 extrapolation test split and --train-eval-frames training frames. The template-only floor (the
 morphable head itself posed with each frame's parameters, `imavatar eval builtin:0`) is printed
 beside, and drawn as a line: an avatar that does not beat it has learned nothing the template did
-not already know. Recipes: `default` (TrainConfig as shipped: the template's sdf grid and E, P, W
+not already know. For recipes with a template sdf start, the ceiling is printed too: the final avatar
+with the subject's own detailed surface baked on its grids in place of its learned sdf
+(eval/ceiling.py), what a perfectly learned geometry would score with that deformation. Recipes: `default` (TrainConfig as shipped: the template's sdf grid and E, P, W
 under learned residuals), `fit` (the sdf network fitted to the template instead of the grid),
 `distill` (`fit`, and the deformation field distilled from the template instead of carrying the
 template prior: the recipe before either prior), `sphere` (the paper's start:
@@ -80,8 +82,10 @@ def main() -> int:
         p.error(f"unknown recipe(s) {unknown}; expected some of {list(RECIPES)}")
 
     from imavatar.data.synth import SynthConfig, generate
+    from imavatar.eval.ceiling import with_subject_surface
     from imavatar.eval.evaluate import evaluate
     from imavatar.eval.template import evaluate_template
+    from imavatar.morphable.detail import DetailedHead
     from imavatar.morphable.subject import resolve_subject
     from imavatar.train.config import TrainConfig
     from imavatar.train.model_io import load_trained_avatar
@@ -116,6 +120,11 @@ def main() -> int:
             rows.append(row)
             print(f"{name}: " + json.dumps(row), file=sys.stderr)
         curves[name] = {"init_s": init_s, "config": RECIPES[name], "rows": rows}
+        if getattr(getattr(trained.avatar, "geometry", None), "prior", None) is not None:
+            ceiling = with_subject_surface(trained, DetailedHead(spec).float())
+            m = evaluate(ceiling, data, "test", max_frames=args.eval_frames, progress=False)
+            curves[name]["ceiling"] = {"normal_error_deg": m["normal_error_deg"], "face_psnr": m["face"]["psnr"]}
+            print(f"{name} ceiling: " + json.dumps(curves[name]["ceiling"]), file=sys.stderr)
 
     print(f"{'recipe':>12} {'min':>5} {'step':>6} {'steps/s':>7} {'face PSNR':>9} {'SSIM':>6} {'normal deg':>10} "
           f"{'kp px':>6} {'chamfer':>8} {'train PSNR':>10}")
@@ -130,6 +139,9 @@ def main() -> int:
                   f"{_fmt(r['keypoint_error_px'], '6.2f')} {_fmt(r['chamfer'], '8.4f')} "
                   f"{_fmt(r['train_face_psnr'], '10.2f')}")
     for name, c in curves.items():
+        if "ceiling" in c:
+            print(f"{name}: with the subject's own surface on its grids (the ceiling) at the last point: normal "
+                  f"{c['ceiling']['normal_error_deg']:.2f} deg, face PSNR {c['ceiling']['face_psnr']:.2f} dB")
         print(f"{name}: " + "; ".join(_targets(c["rows"], floor)))
     _plot(curves, floor, args.plot)
     if args.json:
@@ -148,7 +160,9 @@ def _plot(curves: dict, floor: dict, path: str) -> None:
     for key, axis, target, label in (("face_psnr", ax[0], 26, "face PSNR (dB)"),
                                      ("normal_error_deg", ax[1], normal_target, "face normal error (deg)")):
         for name, c in curves.items():
-            axis.plot([r["minutes"] for r in c["rows"]], [r[key] for r in c["rows"]], "o-", label=name)
+            line, = axis.plot([r["minutes"] for r in c["rows"]], [r[key] for r in c["rows"]], "o-", label=name)
+            if key == "normal_error_deg" and "ceiling" in c:
+                axis.axhline(c["ceiling"][key], ls="-.", c=line.get_color(), lw=0.8, label=f"{name}: subject's surface")
         if floor[key] is not None:
             axis.axhline(floor[key], ls=":", c="k", label="template only")
         axis.axhline(target, ls="--", c="gray", label="target")

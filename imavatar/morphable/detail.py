@@ -104,6 +104,20 @@ class DetailedHead(nn.Module):
         self.register_buffer("colors", torch.tensor(self.layers.colors))  # [V, 3]
         self.register_buffer("offsets", torch.tensor(self.layers.offsets, dtype=torch.float32) * scale)  # [V, 3]
 
+    @property
+    def spec(self) -> HeadSpec:
+        """The dense base head's spec (its landmark embedding places the detail)."""
+        return self.base.spec
+
+    def landmarks(self, vertices: Tensor, needed_by: str = "this") -> Tensor:
+        """vertices [B, V, 3] of this subject -> landmarks [B, 68, 3] on its surface."""
+        return self.base.landmarks(vertices, needed_by)
+
+    def canonical_mesh(self) -> Tensor:
+        """The detailed subject's vertices [V, 3] at the base head's canonical condition (zero
+        expression, jaw opened 0.2 rad): the surface a perfect canonical sdf would have."""
+        return self(*self.base.canonical_condition()).vertices[0]
+
     def skinning_rotations(self, transforms: Tensor) -> Tensor:
         """transforms [B, 5, 4, 4] -> each vertex's blended 3x3 skinning part [B, V, 3, 3]."""
         return torch.einsum("vj,bjrc->bvrc", self.base.weights.to(transforms), transforms[..., :3, :3])
