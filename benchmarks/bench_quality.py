@@ -8,9 +8,10 @@ minutes of training (evaluation time excluded), evaluates --eval-frames evenly s
 extrapolation test split and --train-eval-frames training frames. The template-only floor (the
 morphable head itself posed with each frame's parameters, `imavatar eval builtin:0`) is printed
 beside, and drawn as a line: an avatar that does not beat it has learned nothing the template did
-not already know. For recipes with a template sdf start, the ceiling is printed too: the final avatar
-with the subject's own detailed surface baked on its grids in place of its learned sdf
-(eval/ceiling.py), what a perfectly learned geometry would score with that deformation. Recipes: `default` (TrainConfig as shipped: the template's sdf grid and E, P, W
+not already know. For recipes with a template sdf start, the ceiling is printed too: the final
+avatar with the subject's own detailed surface baked on its grids in place of its learned sdf
+(eval/ceiling.py), what a perfectly learned geometry would score with that deformation.
+Recipes: `default` (TrainConfig as shipped: the template's sdf grid and E, P, W
 under learned residuals), `fit` (the sdf network fitted to the template instead of the grid),
 `distill` (`fit`, and the deformation field distilled from the template instead of carrying the
 template prior: the recipe before either prior), `sphere` (the paper's start:

@@ -218,9 +218,8 @@ def bake_head(head, resolution: int, parts: bool = False, smooth: int = 0, face:
     """The head's canonical template (Loop-subdivided `smooth` times) -> grid [R, R, R], lo [3], hi [3]
     and, with parts, the small parts' grids (bake_parts; without, every part is on the main grid) and,
     with face > 0 (parts only; a head without landmarks has none), the face grid at `face` times the
-    main cell.
-    A few seconds at 128^3 (5-12 s with smoothing). The box is the unsmoothed template's, as the
-    deformation prior's is."""
+    main cell. A few seconds at 128^3 (5-12 s with smoothing, 5 s more for the face grid). The box is
+    the unsmoothed template's, as the deformation prior's is."""
     with torch.no_grad():
         verts = head.canonical_mesh()
     lo, hi = template_box(verts.double().cpu().numpy())

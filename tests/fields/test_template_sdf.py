@@ -10,8 +10,8 @@ from imavatar.errors import ImavatarError
 from imavatar.fields.geometry import GeometryField
 from imavatar.fields.presets import GeometryConfig
 from imavatar.fields.template_prior import CORNERS, template_box
-from imavatar.fields.template_sdf import (FACE_LANDMARKS, TemplateSDF, bake_parts, box_fade, bake_signed_distance, bake_union, grid_lookup,
-                                        loop_smoothed, mesh_components, node_gradients)
+from imavatar.fields.template_sdf import (FACE_LANDMARKS, TemplateSDF, bake_parts, bake_signed_distance, bake_union,
+                                          box_fade, grid_lookup, loop_smoothed, mesh_components, node_gradients)
 from imavatar.morphable.head import MorphableHead
 from imavatar.morphable.subject import resolve_subject
 from imavatar.morphable.template_surface import TemplateSurface
