@@ -17,8 +17,9 @@ INITS = ("template", "sphere")
 LEGACY = {"init": "sphere", "flame_distance_weight": 0.0, "lr_warmup": 0, "deformation_init": "distill",
           "grad_clip": 0.0, "geometry_init": "fit", "template_prior_sampling": "vertex", "template_sdf_smooth": 0,
           "template_sdf_parts": False, "template_sdf_gradient": "cell",
-          "template_sdf_face": 0.0}
+          "template_sdf_face": 0.0, "eikonal_region": "cube"}
 DEFORMATION_INITS = ("prior", "distill")
+EIKONAL_REGIONS = ("template", "cube")
 GEOMETRY_INITS = ("prior", "fit")
 FLAT_TRACING = ("mesh_refresh_every", "mesh_resolution")  # TracerConfig fields that configs held before `tracing`
 
@@ -142,6 +143,12 @@ class TrainConfig:
     """IDR's eikonal regulariser on random canonical points"""
     eikonal_points: int = 512
     """random canonical points per step for the eikonal term"""
+    eikonal_region: str = choice("template", EIKONAL_REGIONS)
+    """where the eikonal points are drawn: 'template', inside the template sdf's box when the sdf starts
+    from it (else the cube), or 'cube', the tracer's bounding cube (IDR). Beyond the box the template
+    sdf is its grid's edge value plus the distance to the box, not a distance function (|grad| up to
+    sqrt 2): 87 % of the cube's points lie there and hold nearly all of the start's eikonal loss, which
+    the residual network then learned to cancel far from the head"""
     albedo_smoothness_weight: float = 0.0
     """shaded textures: weight of an L1 penalty on the albedo's change between a traced surface point
     and a point jittered around it (intrinsic images' prior: shading varies where the geometry does,

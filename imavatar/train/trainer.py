@@ -250,6 +250,15 @@ class Trainer:
             terms["hit_iou"] = (hit & gt_mask).sum() / (hit | gt_mask).sum().clamp_min(1)
         return terms
 
+    def _eikonal_box(self):
+        """(lo [3], hi [3]) of the template sdf's box for --eikonal-region template with a template sdf
+        start, else None (the tracer's bounding cube)."""
+        prior = getattr(getattr(self.avatar, "geometry", None), "prior", None)
+        if self.cfg.eikonal_region != "template" or prior is None:
+            return None
+        prior.ensure()
+        return prior.lo, prior.hi
+
     def _surface_losses(self, out, gt_rgb, gt_mask, generator: torch.Generator, cond=None) -> tuple[dict, torch.Tensor]:
         """Eq. 11-14 (+ the authors' FLAME distance, eikonal and volume skinning-weight terms) -> terms, total"""
         cfg, dev = self.cfg, self.device
@@ -288,8 +297,13 @@ class Trainer:
                 terms["albedo_smoothness"] = L.albedo_smoothness_loss(*a.chunk(2))
                 total = total + cfg.albedo_smoothness_weight * terms["albedo_smoothness"] * ray_share
         if cfg.eikonal_weight > 0:
-            r = self.renderer.config.bounding_radius
-            pts = (torch.rand(cfg.eikonal_points, 3, generator=generator) * 2 - 1).to(dev) * r
+            u = torch.rand(cfg.eikonal_points, 3, generator=generator).to(dev)
+            box = self._eikonal_box()
+            if box is None:
+                pts = (u * 2 - 1) * self.renderer.config.bounding_radius
+            else:
+                lo, hi = (t.to(u) for t in box)
+                pts = lo + (hi - lo) * u
             pts = pts[self.dist.shard(cfg.eikonal_points)]
             _, _, grad = self.avatar.sdf_gradient(pts, create_graph=True)
             point_share = pts.shape[0] / cfg.eikonal_points

@@ -110,6 +110,34 @@ def test_every_init_trains_saves_resumes_and_evaluates(tiny_dataset, tmp_path, i
     assert metrics["frames"] == 1
 
 
+@pytest.mark.parametrize("region, init", [("template", "template"), ("cube", "template"), ("template", "sphere")])
+def test_eikonal_points_lie_in_the_template_sdfs_box_or_the_bounding_cube(tiny_dataset, tmp_path, region, init):
+    cfg = tiny_config(init=init, template_sdf_resolution=24, eikonal_region=region, eikonal_points=256)
+    trainer = Trainer(tiny_dataset, tmp_path / "run", cfg, progress=False)
+    seen = []
+    original = trainer.avatar.sdf_gradient
+
+    def spy(x, *args, **kwargs):
+        seen.append(x.detach().clone())
+        return original(x, *args, **kwargs)
+    trainer.avatar.sdf_gradient = spy
+    trainer.run(iters=1)
+    eikonal = [x for x in seen if x.shape == (256, 3)]  # the term's call (the others are traced points)
+    assert len(eikonal) == 1
+    pts = eikonal[0]
+    r = trainer.renderer.config.bounding_radius
+    if init == "template" and region == "template":
+        prior = trainer.avatar.geometry.prior
+        assert ((pts >= prior.lo) & (pts <= prior.hi)).all()
+        # where the start's field is a distance function: (|grad| - 1)^2 measured 0.0015 at the first step
+        # here against 0.019 beyond the box
+        assert pts.abs().max() < r
+    else:  # IDR's cube, as before the option (the sphere start has no box)
+        assert (pts.abs() <= r).all() and pts.abs().max() > 0.9 * r
+        assert init == "sphere" or not ((pts >= trainer.avatar.geometry.prior.lo)
+                                        & (pts <= trainer.avatar.geometry.prior.hi)).all()
+
+
 @pytest.mark.gl
 def test_sphere_init_keeps_the_papers_start(tiny_dataset, tmp_path):
     trainer = Trainer(tiny_dataset, tmp_path / "run", tiny_config(init="sphere"), progress=False)
@@ -124,13 +152,13 @@ def test_checkpoints_without_the_new_options_keep_their_old_behaviour():
     old = TrainConfig().to_dict()
     for key in ("init", "flame_distance_weight", "lr_warmup", "deformation_init", "grad_clip", "geometry_init",
                 "template_prior_sampling", "template_sdf_smooth", "template_sdf_parts", "template_sdf_gradient",
-                "template_sdf_face"):
+                "template_sdf_face", "eikonal_region"):
         old.pop(key)
     cfg = TrainConfig.from_dict(old)
     assert (cfg.init, cfg.flame_distance_weight, cfg.lr_warmup, cfg.deformation_init, cfg.grad_clip,
             cfg.geometry_init, cfg.template_prior_sampling, cfg.template_sdf_smooth, cfg.template_sdf_parts,
-            cfg.template_sdf_gradient, cfg.template_sdf_face) == ("sphere", 0.0, 0, "distill", 0.0, "fit", "vertex", 0,
-                                                                  False, "cell", 0.0)
+            cfg.template_sdf_gradient, cfg.template_sdf_face, cfg.eikonal_region) == (
+        "sphere", 0.0, 0, "distill", 0.0, "fit", "vertex", 0, False, "cell", 0.0, "cube")
     assert TrainConfig.from_dict(TrainConfig().to_dict()) == TrainConfig()
     # the architecture a checkpoint stored before the prior's sampling was a choice: nearest vertices
     stored = preset("cpu").to_dict()
@@ -171,6 +199,7 @@ def test_bad_init_is_one_clear_line():
                                          (dict(template_prior_sampling="node"), "--template-prior-sampling must be"),
                                          (dict(template_sdf_gradient="cubic"), "--template-sdf-gradient must be one of"),
                                          (dict(template_sdf_face=2.0), "--template-sdf-face must be in"),
+                                         (dict(eikonal_region="sphere"), "--eikonal-region must be one of"),
                                          (dict(albedo_smoothness_weight=-1.0), "--albedo-smoothness-weight"),
                                          (dict(albedo_smoothness_points=0), "--albedo-smoothness-points must be >= 1"),
                                          (dict(albedo_smoothness_radius=0.0), "--albedo-smoothness-radius must be")])
