@@ -89,15 +89,16 @@ def _majority_signs(d: Tensor, band: Tensor, resolution: int) -> Tensor:
     return out
 
 
-def _bake_part(vertices: Tensor, faces: Tensor, lo: np.ndarray, hi: np.ndarray, resolution: int, n_dense: int,
-               smooth: int) -> Tensor:
-    """One part (vertices [v, 3], faces [f, 3]), Loop-subdivided `smooth` times, on the grid -> [R, R, R]."""
+def _bake_part(vertices: Tensor, faces: Tensor, boxes: list, n_dense: int, smooth: int) -> list[Tensor]:
+    """One part (vertices [v, 3], faces [f, 3]), Loop-subdivided `smooth` times, on the grid of each box
+    (lo [3], hi [3], resolution R) -> [R, R, R] each (the part's surfaces are built once for all)."""
     closed = is_closed(faces.cpu().numpy())
     if smooth <= 0:
-        return bake_signed_distance(TemplateSurface(vertices, faces, n_dense), lo, hi, resolution, region_signs=closed)
-    fine = TemplateSurface(*loop_smoothed(vertices, faces, smooth), n_dense)
-    return bake_signed_distance(fine, lo, hi, resolution, coarse=TemplateSurface(vertices, faces, 1000),
-                                region_signs=closed)
+        fine, coarse = TemplateSurface(vertices, faces, n_dense), None
+    else:
+        fine = TemplateSurface(*loop_smoothed(vertices, faces, smooth), n_dense)
+        coarse = TemplateSurface(vertices, faces, 1000)
+    return [bake_signed_distance(fine, lo, hi, res, coarse=coarse, region_signs=closed) for lo, hi, res in boxes]
 
 
 def is_closed(faces: np.ndarray) -> bool:
@@ -130,11 +131,16 @@ def bake_union(vertices: Tensor, faces: Tensor, lo: np.ndarray, hi: np.ndarray, 
     of all parts would call the skin's inside next to an eyeball outside, a thin shell around the
     eyes that the tracer hits and marching cubes meshes. Dense samples are shared by area. Each part
     is Loop-subdivided `smooth` times first (loop_smoothed)."""
+    return _bake_union_boxes(vertices, faces, [(lo, hi, resolution)], n_dense, smooth)[0]
+
+
+def _bake_union_boxes(vertices: Tensor, faces: Tensor, boxes: list, n_dense: int, smooth: int) -> list[Tensor]:
+    """bake_union on the grid of each box (lo, hi, resolution) -> [R, R, R] each, every part's surface
+    sampled (and smoothed) once."""
     parts = [_own_part(vertices, faces[idx]) for idx in mesh_components(faces.cpu().numpy())]
     total = sum(area for _, _, area in parts)
-    grids = [_bake_part(v, f, lo, hi, resolution, max(10_000, int(n_dense * area / total)), smooth)
-             for v, f, area in parts]
-    return torch.stack(grids).amin(0)
+    grids = [_bake_part(v, f, boxes, max(10_000, int(n_dense * area / total)), smooth) for v, f, area in parts]
+    return [torch.stack(per_box).amin(0) for per_box in zip(*grids)]
 
 
 def _own_part(vertices: Tensor, faces: Tensor) -> tuple[Tensor, Tensor, float]:
@@ -173,18 +179,19 @@ def bake_parts(vertices: Tensor, faces: Tensor, lo: np.ndarray, hi: np.ndarray, 
             small.append((v, local))
         else:
             big.append(faces[idx])
-    main = bake_union(vertices, torch.cat(big), lo, hi, resolution, n_dense, smooth)
+    # the face grid, if any, is the large parts' union again, on its own box
+    boxes = [(lo, hi, resolution)] + ([face_box] if face_box is not None else [])
+    main, *face = _bake_union_boxes(vertices, torch.cat(big), boxes, n_dense, smooth)
     boxes = [small_part_box(v.double().cpu().numpy(), main_cell) for v, _ in small]
     res = max((r for _, _, r in boxes), default=2)
-    grids = [_bake_part(v, local, plo, phi, res, 20_000, smooth) for (v, local), (plo, phi, _) in zip(small, boxes)]
+    grids = [_bake_part(v, local, [(plo, phi, res)], 20_000, smooth)[0]
+             for (v, local), (plo, phi, _) in zip(small, boxes)]
     stack = lambda xs, shape: torch.stack(xs) if xs else torch.zeros(shape)  # noqa: E731
     parts = (stack(grids, (0, res, res, res)), stack([torch.from_numpy(b[0]) for b in boxes], (0, 3)).float(),
              stack([torch.from_numpy(b[1]) for b in boxes], (0, 3)).float())
     if face_box is None:
         return main, parts
-    flo, fhi, fres = face_box
-    face = bake_union(vertices, torch.cat(big), flo, fhi, fres, n_dense, smooth)
-    return main, parts, (face, torch.from_numpy(flo).float(), torch.from_numpy(fhi).float())
+    return main, parts, (face[0], torch.from_numpy(face_box[0]).float(), torch.from_numpy(face_box[1]).float())
 
 
 def face_grid_box(landmarks: np.ndarray, main_cell: float, cell: float) -> tuple[np.ndarray, np.ndarray, int]:
@@ -218,7 +225,7 @@ def bake_head(head, resolution: int, parts: bool = False, smooth: int = 0, face:
     """The head's canonical template (Loop-subdivided `smooth` times) -> grid [R, R, R], lo [3], hi [3]
     and, with parts, the small parts' grids (bake_parts; without, every part is on the main grid) and,
     with face > 0 (parts only; a head without landmarks has none), the face grid at `face` times the
-    main cell. A few seconds at 128^3 (5-12 s with smoothing, 5 s more for the face grid). The box is
+    main cell. A few seconds at 128^3 (5-12 s with smoothing, about 2 s more for the face grid). The box is
     the unsmoothed template's, as the deformation prior's is."""
     with torch.no_grad():
         verts = head.canonical_mesh()
@@ -298,7 +305,7 @@ def grid_lookup(grid: Tensor, lo: Tensor, hi: Tensor, resolution: int, x: Tensor
     return inside + torch.where(outside, (beyond.pow(2).sum(-1) + 1e-20).sqrt(), torch.zeros_like(inside))
 
 
-def box_fade(x: Tensor, lo: Tensor, hi: Tensor, ramp: float) -> Tensor:
+def box_fade(x: Tensor, lo: Tensor, hi: Tensor, ramp: float | Tensor) -> Tensor:
     """x [N, 3] -> [N] weight of a box's own grid: 0 outside [lo, hi], 1 deeper inside than ramp, a
     smoothstep per axis between (so the blended field's gradient stays continuous)."""
     t = (torch.minimum(x - lo.to(x), hi.to(x) - x) / ramp).clamp(0, 1)
@@ -358,17 +365,14 @@ class TemplateSDF(nn.Module):
         return round(self.part_grid.shape[1] ** (1 / 3)) if self.part_grid.shape[0] else 0
 
     def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs):
-        # the part buffers take the checkpoint's shapes (a checkpoint without them has no parts)
-        keys = [prefix + k for k in ("part_grid", "part_lo", "part_hi")]
-        if all(k not in state_dict for k in keys):
-            state_dict.update(zip(keys, (torch.zeros(0, 8), torch.zeros(0, 3), torch.zeros(0, 3))))
-        if all(k in state_dict for k in keys):
-            self._set_parts(*(torch.zeros_like(state_dict[k]) for k in keys))
-        keys = [prefix + k for k in ("face_grid", "face_lo", "face_hi")]
-        if all(k not in state_dict for k in keys):  # written before the face grid
-            state_dict.update(zip(keys, (torch.zeros(0), torch.zeros(3), torch.zeros(3))))
-        if prefix + "face_grid" in state_dict:
-            self._set_face(torch.zeros_like(state_dict[prefix + "face_grid"]), torch.zeros(3), torch.zeros(3))
+        # the part and face buffers take the checkpoint's shapes (a checkpoint written before them has none)
+        for names, empty, setter in ((("part_grid", "part_lo", "part_hi"), ((0, 8), (0, 3), (0, 3)), self._set_parts),
+                                     (("face_grid", "face_lo", "face_hi"), ((0,), (3,), (3,)), self._set_face)):
+            keys = [prefix + k for k in names]
+            if all(k not in state_dict for k in keys):
+                state_dict.update(zip(keys, (torch.zeros(shape) for shape in empty)))
+            if all(k in state_dict for k in keys):
+                setter(*(torch.zeros_like(state_dict[k]) for k in keys))
         super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
 
     @classmethod
@@ -412,7 +416,7 @@ class TemplateSDF(nn.Module):
         f = self.face_resolution
         if not f:
             return sdf
-        ramp = FACE_RAMP * float(((self.hi - self.lo) / (self.resolution - 1)).max())
+        ramp = FACE_RAMP * ((self.hi - self.lo) / (self.resolution - 1)).max().to(x)  # a tensor: no device sync
         w = box_fade(x, self.face_lo, self.face_hi, ramp)
         idx = (w.detach() > 0).nonzero()[:, 0]
         if not len(idx):
