@@ -10,7 +10,9 @@ morphable head itself posed with each frame's parameters, `imavatar eval builtin
 beside, and drawn as a line: an avatar that does not beat it has learned nothing the template did
 not already know. For recipes with a template sdf start, the ceiling is printed too: the final
 avatar with the subject's own detailed surface baked on its grids in place of its learned sdf
-(eval/ceiling.py), what a perfectly learned geometry would score with that deformation.
+(eval/ceiling.py), what a perfectly learned geometry would score with that deformation. Each row also
+has the detail fit (eval/detail_fit.py): the rms error (mm) and correlation of the canonical surface's
+learned height against the subject's identity offsets; the template scores the offsets' own rms, 0.
 Recipes: `default` (TrainConfig as shipped: the template's sdf grid and E, P, W
 under learned residuals), `fit` (the sdf network fitted to the template instead of the grid),
 `distill` (`fit`, and the deformation field distilled from the template instead of carrying the
@@ -39,10 +41,13 @@ RECIPES = {
 COLUMNS = ("face_psnr", "face_ssim", "normal_error_deg", "keypoint_error_px", "chamfer", "train_face_psnr")
 
 
-def _row(m: dict, train: dict | None) -> dict:
+def _row(m: dict, train: dict | None, fit: dict | None = None) -> dict:
+    """Metrics of the test split, of the training frames, the detail fit (None: the template, or no sdf)."""
+    identity = fit["identity"] if fit else {}
     return {"face_psnr": m["face"]["psnr"], "face_ssim": m["face"]["ssim"], "normal_error_deg": m["normal_error_deg"],
             "keypoint_error_px": m["keypoint_error_px"], "chamfer": m["chamfer"],
-            "train_face_psnr": train["face"]["psnr"] if train else None}
+            "train_face_psnr": train["face"]["psnr"] if train else None,
+            "identity_error_mm": identity.get("rms_error_mm"), "identity_corr": identity.get("correlation")}
 
 
 def _targets(rows: list[dict], floor: dict) -> list[str]:
@@ -84,6 +89,7 @@ def main() -> int:
 
     from imavatar.data.synth import SynthConfig, generate
     from imavatar.eval.ceiling import with_subject_surface
+    from imavatar.eval.detail_fit import detail_fit, subject_heights
     from imavatar.eval.evaluate import evaluate
     from imavatar.eval.template import evaluate_template
     from imavatar.morphable.detail import DetailedHead
@@ -96,8 +102,11 @@ def main() -> int:
     if not (data / "test" / "flame_params.json").is_file():
         generate(data, resolve_subject(args.subject), SynthConfig(resolution=128, detail="full"), overwrite=True)
     spec = resolve_subject(args.subject)
+    subject = DetailedHead(spec).float()
     floor = _row(evaluate_template(spec, data, "test", max_frames=args.eval_frames, progress=False),
                  evaluate_template(spec, data, "train", max_frames=args.train_eval_frames, progress=False))
+    identity = subject_heights(subject)[1]["identity"]  # the template's detail fit: the offsets' own rms, 0
+    floor["identity_error_mm"], floor["identity_corr"] = float((identity ** 2).mean() ** 0.5), 0.0
     print("template only: " + json.dumps(floor), file=sys.stderr)
 
     curves = {}
@@ -117,28 +126,30 @@ def main() -> int:
             m = evaluate(trained, data, "test", max_frames=args.eval_frames, progress=False)
             mt = evaluate(trained, data, "train", max_frames=args.train_eval_frames, progress=False)
             row = {"minutes": (trained_s + init_s) / 60, "step": trainer.step,
-                   "steps_per_s": (trainer.step - s0) / dt, **_row(m, mt)}
+                   "steps_per_s": (trainer.step - s0) / dt, **_row(m, mt, detail_fit(trained.avatar, subject))}
             rows.append(row)
             print(f"{name}: " + json.dumps(row), file=sys.stderr)
         curves[name] = {"init_s": init_s, "config": RECIPES[name], "rows": rows}
         if getattr(getattr(trained.avatar, "geometry", None), "prior", None) is not None:
-            ceiling = with_subject_surface(trained, DetailedHead(spec).float())
+            ceiling = with_subject_surface(trained, subject)
             m = evaluate(ceiling, data, "test", max_frames=args.eval_frames, progress=False)
             curves[name]["ceiling"] = {"normal_error_deg": m["normal_error_deg"], "face_psnr": m["face"]["psnr"]}
             print(f"{name} ceiling: " + json.dumps(curves[name]["ceiling"]), file=sys.stderr)
 
     print(f"{'recipe':>12} {'min':>5} {'step':>6} {'steps/s':>7} {'face PSNR':>9} {'SSIM':>6} {'normal deg':>10} "
-          f"{'kp px':>6} {'chamfer':>8} {'train PSNR':>10}")
+          f"{'kp px':>6} {'chamfer':>8} {'train PSNR':>10} {'id err mm':>9} {'id corr':>7}")
     print(f"{'template':>12} {'-':>5} {'-':>6} {'-':>7} {_fmt(floor['face_psnr'], '9.2f')} "
           f"{_fmt(floor['face_ssim'], '6.3f')} {_fmt(floor['normal_error_deg'], '10.2f')} "
           f"{_fmt(floor['keypoint_error_px'], '6.2f')} {_fmt(floor['chamfer'], '8.4f')} "
-          f"{_fmt(floor['train_face_psnr'], '10.2f')}")
+          f"{_fmt(floor['train_face_psnr'], '10.2f')} {_fmt(floor['identity_error_mm'], '9.2f')} "
+          f"{_fmt(floor['identity_corr'], '7.2f')}")
     for name, c in curves.items():
         for r in c["rows"]:
             print(f"{name:>12} {r['minutes']:>5.1f} {r['step']:>6} {r['steps_per_s']:>7.2f} {_fmt(r['face_psnr'], '9.2f')} "
                   f"{_fmt(r['face_ssim'], '6.3f')} {_fmt(r['normal_error_deg'], '10.2f')} "
                   f"{_fmt(r['keypoint_error_px'], '6.2f')} {_fmt(r['chamfer'], '8.4f')} "
-                  f"{_fmt(r['train_face_psnr'], '10.2f')}")
+                  f"{_fmt(r['train_face_psnr'], '10.2f')} {_fmt(r.get('identity_error_mm'), '9.2f')} "
+                  f"{_fmt(r.get('identity_corr'), '7.2f')}")
     for name, c in curves.items():
         if "ceiling" in c:
             print(f"{name}: with the subject's own surface on its grids (the ceiling) at the last point: normal "

@@ -3,9 +3,9 @@
     .venv/bin/python scripts/readme_screenshot.py [demo_out/run/ckpt.pt] [demo_out/data] [--frame K]
 
 Starts a private Xvfb, opens `imavatar-view CKPT --view side` with every slider set to test frame K's
-parameters (expression and pose round-trip exactly through the sliders), screenshots the whole
-window (panel included) with ImageMagick's `import`, and puts the subject's ground-truth image and
-normals of that frame beside it. Needs Xvfb and imagemagick (scripts/setup.sh installs both).
+parameters (expression and pose round-trip exactly through the sliders), waits until its status file
+says the implicit view is rendered, screenshots the whole window (panel included) with ImageMagick's
+`import`, and puts the subject's ground-truth image and normals of that frame beside it. Needs Xvfb and imagemagick (scripts/setup.sh installs both).
 """
 from __future__ import annotations
 
@@ -46,23 +46,43 @@ def start_xvfb() -> tuple[subprocess.Popen, str]:
     return proc, f":{number}"
 
 
-def window_shot(ckpt: str, frame: dict, wait_s: float) -> Image.Image:
-    xvfb, display = start_xvfb()
-    env = dict(os.environ, DISPLAY=display)
-    viewer = subprocess.Popen([sys.executable, "-m", "viewer", ckpt, "--view", "side", "--size", f"{SIZE[0]}x{SIZE[1]}",
-                               *slider_sets(frame)], env=env)
-    try:
-        time.sleep(wait_s)  # mesh extraction, the render process and the progressive implicit view
+def wait_until_ready(viewer: subprocess.Popen, status: Path, timeout_s: float) -> None:
+    """Until the viewer's status file says the implicit view is rendered at full size and ten more
+    frames were drawn (a fixed sleep captured a black window on a loaded machine)."""
+    end, ready_frame, last = time.monotonic() + timeout_s, None, {}
+    while time.monotonic() < end:
         if viewer.poll() is not None:
             raise SystemExit(f"the viewer exited early (code {viewer.returncode})")
-        with tempfile.TemporaryDirectory() as tmp:
+        try:
+            last = json.loads(status.read_text())
+        except (FileNotFoundError, json.JSONDecodeError):  # not written yet, or mid-replace
+            pass
+        if str(last.get("implicit", "")).startswith("ready"):
+            ready_frame = last["frame"] if ready_frame is None else ready_frame
+            if last["frame"] >= ready_frame + 10:
+                return
+        time.sleep(0.2)
+    raise SystemExit(f"the viewer's implicit view was not ready within {timeout_s:g} s "
+                     f"(last status: {last.get('implicit', 'none')})")
+
+
+def window_shot(ckpt: str, frame: dict, timeout_s: float) -> Image.Image:
+    xvfb, display = start_xvfb()
+    env = dict(os.environ, DISPLAY=display)
+    with tempfile.TemporaryDirectory() as tmp:
+        status = Path(tmp) / "status.json"
+        viewer = subprocess.Popen([sys.executable, "-m", "viewer", ckpt, "--view", "side",
+                                   "--size", f"{SIZE[0]}x{SIZE[1]}", "--status-file", str(status),
+                                   *slider_sets(frame)], env=env)
+        try:
+            wait_until_ready(viewer, status, timeout_s)  # mesh extraction, the render process, the progressive view
             path = Path(tmp) / "window.png"
             subprocess.run(["import", "-display", display, "-window", "root", str(path)], check=True)
             return Image.open(path).convert("RGB").crop((0, 0, SIZE[0], SIZE[1]))
-    finally:
-        viewer.terminate()
-        viewer.wait(timeout=30)
-        xvfb.terminate()
+        finally:
+            viewer.terminate()
+            viewer.wait(timeout=30)
+            xvfb.terminate()
 
 
 def ground_truth_column(seq: Path, k: int, height: int) -> Image.Image:
@@ -82,7 +102,8 @@ def main() -> int:
     p.add_argument("checkpoint", nargs="?", default="demo_out/run/ckpt.pt")
     p.add_argument("data", nargs="?", default="demo_out/data")
     p.add_argument("--frame", type=int, help="test frame (1-indexed; default: the strongest expression)")
-    p.add_argument("--wait", type=float, default=60.0, help="seconds before the screenshot")
+    p.add_argument("--wait", type=float, default=600.0,
+                   help="at most this many seconds for the viewer's implicit view to be ready")
     p.add_argument("--out", default="docs/viewer.png")
     args = p.parse_args()
     seq = Path(args.data) / "test"

@@ -15,8 +15,13 @@ def add_arguments(parser) -> None:
     parser.add_argument("--res", type=int, help="render resolution (default: the training resolution; "
                                                 "for a head, the data's)")
     parser.add_argument("--tracer", default="fast", choices=["fast", "dense"])
+    parser.add_argument("--mesh-res", type=int, default=128,
+                        help="marching-cubes grid of the extracted meshes the chamfer distance compares (default 128)")
     parser.add_argument("--max-frames", type=int, help="evaluate at most this many frames (evenly spaced)")
     parser.add_argument("--images", help="also write pred | normals | GT PNGs into this folder")
+    parser.add_argument("--ceiling", action="store_true",
+                        help="synthetic data (--detail full): also score the avatar with the subject's own surface "
+                             "baked on its grids, what a perfectly learned geometry would reach (template sdf starts)")
     parser.add_argument("--device", default="auto")
     add_trust_option(parser)
     parser.add_argument("--quiet", action="store_true")
@@ -30,9 +35,27 @@ def metrics_markdown(metrics: dict, title: str) -> str:
             markdown_table([{k: metrics[k] for k in ("normal_error_deg", "keypoint_error_px", "chamfer", "frames")}]), ""]
     if metrics.get("keypoint_note"):
         text += [f"Note: {metrics['keypoint_note']}.", ""]
+    text += detail_markdown(metrics)
     for name, bins in metrics["bins"].items():
         text += [f"## by {name}", "", binned_table(bins, name, ["face_psnr", "normal_error_deg", "keypoint_error_px"]), ""]
     return "\n".join(text)
+
+
+def detail_markdown(metrics: dict) -> list[str]:
+    """The detail fit and the ceiling (eval/detail_fit.py, eval/ceiling.py), where measured."""
+    from imavatar.eval.report import markdown_table
+
+    text = []
+    fit = metrics.get("detail_fit")
+    if fit:
+        rows = [{"geometry": who, "layers": layers, **src[layers]}
+                for who, src in (("avatar", fit), ("template start", fit.get("template_start")))
+                if src for layers in ("identity", "all_detail")]
+        text += [f"## the subject's own detail ({fit['vertices']} face vertices, truth rms {fit['truth_rms_mm']:.2f} mm)",
+                 "", markdown_table(rows), ""]
+    if metrics.get("ceiling"):
+        text += ["## ceiling (the subject's surface on the avatar's grids)", "", markdown_table([metrics["ceiling"]]), ""]
+    return text
 
 
 def is_head(name: str) -> bool:
@@ -49,16 +72,33 @@ def evaluate_head(args) -> dict:
 
 
 def run(args) -> int:
+    from imavatar.data.locate import open_split
+    from imavatar.errors import ImavatarError
+    from imavatar.eval.ceiling import with_subject_surface
+    from imavatar.eval.detail_fit import detail_fit, detailed_subject
     from imavatar.eval.evaluate import evaluate
     from imavatar.train.model_io import load_trained_avatar, resolve_device
 
     if is_head(args.checkpoint):
+        if args.ceiling:
+            raise ImavatarError(f"--ceiling: {args.checkpoint} is a head; the ceiling is of a trained checkpoint's grids")
         return report(args, evaluate_head(args))
 
     trained = load_trained_avatar(args.checkpoint, trust=args.trust_checkpoint, device=resolve_device(args.device))
+    subject = detailed_subject(open_split(args.data, args.split))
+    if args.ceiling and subject is None:
+        raise ImavatarError(f"{args.data}: --ceiling needs a synthetic dataset rendered with --detail full "
+                            f"(its {args.split} split records no detailed subject)")
     res = args.res or int(trained.config["resolution"])
-    metrics = evaluate(trained, args.data, args.split, res, args.tracer, max_frames=args.max_frames,
+    metrics = evaluate(trained, args.data, args.split, res, args.tracer, args.mesh_res, max_frames=args.max_frames,
                        image_dir=args.images, progress=not args.quiet)
+    if subject is not None:
+        metrics["detail_fit"] = detail_fit(trained.avatar, subject)
+    if args.ceiling:
+        ceiling = evaluate(with_subject_surface(trained, subject), args.data, args.split, res, args.tracer,
+                           args.mesh_res, max_frames=args.max_frames, progress=not args.quiet)
+        metrics["ceiling"] = {"face_psnr": ceiling["face"]["psnr"], "face_ssim": ceiling["face"]["ssim"],
+                              "normal_error_deg": ceiling["normal_error_deg"]}
     return report(args, metrics)
 
 
@@ -77,4 +117,14 @@ def report(args, metrics: dict) -> int:
           f"{format_value(metrics['keypoint_error_px'])} px -> {out}")
     if metrics.get("keypoint_note"):
         print(f"note: {metrics['keypoint_note']}")
+    fit = metrics.get("detail_fit")
+    if fit:
+        start = fit.get("template_start", {}).get("identity")
+        print(f"subject's identity offsets ({fit['truth_rms_mm']:.2f} mm rms): learned with rms error "
+              f"{fit['identity']['rms_error_mm']:.2f} mm, correlation {fit['identity']['correlation']:.2f}"
+              + (f" (template start {start['rms_error_mm']:.2f} mm, {start['correlation']:.2f})" if start else ""))
+    if metrics.get("ceiling"):
+        c = metrics["ceiling"]
+        print(f"ceiling (the subject's surface on the avatar's grids): face PSNR {format_value(c['face_psnr'])} dB, "
+              f"normal error {format_value(c['normal_error_deg'])} deg")
     return 0

@@ -1,4 +1,5 @@
-"""The subject-surface ceiling: an avatar whose canonical sdf is a synthetic subject's own surface."""
+"""The subject-surface ceiling (an avatar whose canonical sdf is a synthetic subject's own surface) and
+the detail fit (how much of that surface an avatar's canonical sdf learned)."""
 from __future__ import annotations
 
 from pathlib import Path
@@ -7,8 +8,12 @@ import numpy as np
 import pytest
 import torch
 
+from imavatar.cli import main
+from imavatar.data.locate import open_split
+from imavatar.data.synth import SynthConfig, generate
 from imavatar.errors import ImavatarError
 from imavatar.eval.ceiling import with_subject_surface
+from imavatar.eval.detail_fit import detail_fit, detailed_subject
 from imavatar.fields.presets import preset
 from imavatar.methods import build_avatar
 from imavatar.morphable.detail import DetailedHead
@@ -66,3 +71,71 @@ def test_an_avatar_without_a_template_sdf_has_no_ceiling():
     spec = resolve_subject("builtin:0")
     with pytest.raises(ImavatarError, match="needs an avatar with a template sdf start"):
         with_subject_surface(_trained(spec, 0), DetailedHead(spec).float())
+
+
+def test_the_detail_fit_scores_the_template_start_at_the_truth_and_the_subjects_surface_near_it():
+    spec = resolve_subject("builtin:0")
+    subject = DetailedHead(spec).float()
+    trained = _trained(spec, 64)
+    fit = detail_fit(trained.avatar, subject)
+    start = fit["template_start"]["identity"]
+    assert fit["vertices"] > 1000 and 0.3 < fit["truth_rms_mm"] < 3.0
+    # the template knows nothing of the subject: its error is the truth's size, uncorrelated
+    assert start["rms_error_mm"] == pytest.approx(fit["truth_rms_mm"], rel=0.1) and abs(start["correlation"]) < 0.2
+    # a residual of +0.01 (scaled units) moves the surface 2.5 mm inwards, everywhere alike
+    assert fit["identity"]["rms_error_mm"] > 2.0 and fit["identity"]["correlation"] == pytest.approx(
+        start["correlation"], abs=1e-3)
+    own = detail_fit(with_subject_surface(trained, subject).avatar, subject)
+    # the subject's own surface on the grids: the heights, outwards (measured correlation 0.97-0.98, slope 0.91,
+    # rms error 0.17-0.20 mm against the truth's 0.81)
+    for layers in ("identity", "all_detail"):
+        assert own[layers]["correlation"] > 0.9 and own[layers]["slope"] == pytest.approx(1.0, abs=0.2)
+        assert own[layers]["rms_error_mm"] < 0.35 * fit["truth_rms_mm"]
+
+
+def test_the_detail_fit_needs_an_sdf_of_the_subjects_own_head():
+    subject = DetailedHead(resolve_subject("builtin:0")).float()
+    assert detail_fit(_trained(resolve_subject("builtin:1"), 24).avatar, subject) is None
+
+
+def test_a_synthetic_split_names_its_detailed_subject(tmp_path, tiny_dataset):
+    spec = resolve_subject("builtin:0")
+    generate(tmp_path, spec, SynthConfig(resolution=24, train_frames=1, test_frames=1, detail="full"), progress=False)
+    subject = detailed_subject(open_split(tmp_path, "test"))
+    assert torch.equal(subject.offsets, DetailedHead(spec).float().offsets)  # the recorded seed is the subject's
+    assert detailed_subject(open_split(tiny_dataset, "test")) is None  # --detail none
+
+
+def test_a_ceiling_asked_of_a_head_is_one_line(tiny_dataset, tmp_path, capsys):
+    assert main(["eval", "builtin:0", "--data", str(tiny_dataset), "--out", str(tmp_path / "m.json"),
+                 "--ceiling", "--quiet"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "--ceiling: builtin:0 is a head" in err and len(err.splitlines()) == 1
+
+
+@pytest.mark.gl
+@pytest.mark.slow
+def test_eval_of_a_checkpoint_on_detailed_data_reports_the_detail_fit_and_the_ceiling(tmp_path, capsys):
+    import json
+    import sys
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "train"))
+    from test_trainer import tiny_config
+
+    from imavatar.train.trainer import Trainer
+
+    data = tmp_path / "data"
+    generate(data, resolve_subject("builtin:0"), SynthConfig(resolution=24, train_frames=2, test_frames=1,
+                                                            detail="full"), progress=False)
+    cfg = tiny_config(init="template", resolution=24, rays=64, template_sdf_resolution=24, template_sdf_parts=True,
+                      init_deformation_steps=0, lr_warmup=0)
+    Trainer(data, tmp_path / "run", cfg, progress=False).run(iters=2)
+    out = tmp_path / "m.json"
+    assert main(["eval", str(tmp_path / "run" / "ckpt.pt"), "--data", str(data), "--out", str(out), "--ceiling",
+                 "--mesh-res", "24", "--quiet"]) == 0
+    printed = capsys.readouterr().out
+    assert "identity offsets" in printed and "ceiling" in printed
+    metrics = json.loads(out.read_text())
+    assert metrics["detail_fit"]["identity"]["rms_error_mm"] > 0 and "template_start" in metrics["detail_fit"]
+    assert metrics["ceiling"]["normal_error_deg"] is not None
+    assert "the subject's own detail" in out.with_suffix(".md").read_text()
