@@ -17,7 +17,9 @@ Recipes: `default` (TrainConfig as shipped: the template's sdf grid and E, P, W
 under learned residuals), `fit` (the sdf network fitted to the template instead of the grid),
 `distill` (`fit`, and the deformation field distilled from the template instead of carrying the
 template prior: the recipe before either prior), `sphere` (the paper's start:
-sphere init, no FLAME distance term), `hash` (default with the cpu-hash preset), `sphere-hash`.
+sphere init, no FLAME distance term), `frozen` (default with the residual off: the template's surface
+as baked, the reference a learned surface must beat), `hash` (default with the cpu-hash preset),
+`sphere-hash`.
 Targets within 20 minutes: test face PSNR >= 26 dB, face normal error <= 10 deg and <= 0.7x the
 template's, keypoint error <= 0.3 px, training-frame PSNR >= 30 dB.
 """
@@ -35,6 +37,7 @@ RECIPES = {
     "fit": {"geometry_init": "fit"},
     "distill": {"deformation_init": "distill", "geometry_init": "fit"},
     "sphere": {"init": "sphere", "flame_distance_weight": 0.0},
+    "frozen": {"sdf_residual_scale": 0.0},
     "hash": {"preset": "cpu-hash"},
     "sphere-hash": {"preset": "cpu-hash", "init": "sphere", "flame_distance_weight": 0.0},
 }

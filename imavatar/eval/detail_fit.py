@@ -6,7 +6,9 @@ head, as a tracker would. At a point v of the base head's canonical surface the 
 lies h(v) outwards, so a canonical sdf that learned it has sdf(v) = -h(v); the avatar's learned
 height is -sdf(v). Rendered normals mix geometry with the deformation and the tracer; this compares
 the canonical surface alone, over the vertices the identity layer moves (nose, cheeks, chin, brows),
-beside the same numbers for the untrained template start, which an avatar must beat.
+beside the same numbers for the untrained template start, which an avatar must beat. The surface's
+slopes are compared too: the angle between the sdf's gradient at the subject's own canonical vertices
+and the subject's vertex normals there (what shading sees, free of the deformation and the tracer).
 """
 from __future__ import annotations
 
@@ -14,6 +16,7 @@ import numpy as np
 import torch
 
 from ..data.splits import Split
+from ..mesh_utils import vertex_normals
 from ..morphable.head import FLAME_SCALE
 
 
@@ -54,11 +57,20 @@ def _fit(learned: np.ndarray, truth: np.ndarray) -> dict:
     return {"rms_error_mm": err, "mean_error_mm": float((learned - truth).mean()), "correlation": corr, "slope": slope}
 
 
+def _normal_error_deg(sdf, points, normals) -> float:
+    """Mean angle (deg) between grad sdf at points [N, 3] and unit normals [N, 3]."""
+    with torch.enable_grad():
+        x = points.detach().requires_grad_(True)
+        grad, = torch.autograd.grad(sdf(x).sum(), x)
+    cos = torch.nn.functional.cosine_similarity(grad, normals.to(grad), dim=-1).clamp(-1, 1)
+    return float(torch.rad2deg(torch.acos(cos)).mean())
+
+
 @torch.no_grad()
 def detail_fit(avatar, subject) -> dict | None:
     """avatar (a canonical `geometry` sdf field in the base head's canonical space), subject (DetailedHead)
-    -> {'vertices', 'truth_rms_mm', 'identity': fit, 'all_detail': fit, 'template_start': {...} (only with
-    a template sdf)}; each fit is rms_error_mm / mean_error_mm / correlation / slope. None for avatars without a
+    -> {'vertices', 'truth_rms_mm', 'identity': fit, 'all_detail': fit, 'normal_error_deg', 'template_start':
+    {the same three} (only with a template sdf)}; each fit is rms_error_mm / mean_error_mm / correlation / slope. None for avatars without a
     canonical sdf or built on another head (their canonical space is not the subject's). The template
     itself scores rms_error_mm = truth_rms_mm, correlation 0."""
     geometry, head = getattr(avatar, "geometry", None), getattr(avatar, "head", None)
@@ -70,10 +82,14 @@ def detail_fit(avatar, subject) -> dict | None:
     v = v.to(param.device, param.dtype)
     to_mm = 1000.0 / FLAME_SCALE
     out = {"vertices": int(where.sum()), "truth_rms_mm": float(np.sqrt((heights["all_detail"] ** 2).mean()))}
-    learned = -geometry.sdf(v).double().cpu().numpy() * to_mm
-    out.update({name: _fit(learned, h) for name, h in heights.items()})
-    prior = getattr(geometry, "prior", None)
-    if prior is not None:
-        start = -prior(v).double().cpu().numpy() * to_mm
-        out["template_start"] = {name: _fit(start, h) for name, h in heights.items()}
+    own = subject.canonical_mesh()  # [V, 3] the subject's surface, and its normals
+    own_normals = torch.from_numpy(vertex_normals(own.double().numpy(), subject.faces.numpy()))
+    own, own_normals = own[torch.from_numpy(where)].to(v), own_normals[torch.from_numpy(where)]
+    for key, sdf in (("avatar", geometry.sdf), ("template_start", getattr(geometry, "prior", None))):
+        if sdf is None:
+            continue
+        learned = -sdf(v).double().cpu().numpy() * to_mm
+        fits = {name: _fit(learned, h) for name, h in heights.items()}
+        fits["normal_error_deg"] = _normal_error_deg(sdf, own, own_normals)
+        out.update(fits) if key == "avatar" else out.update({key: fits})
     return out

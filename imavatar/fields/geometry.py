@@ -106,8 +106,12 @@ class GeometryField(nn.Module):
             h = layer(h)
             if i < len(self.layers) - 1:
                 h = self.activation(h)
-        sdf = h[:, 0] if self.prior is None else self.cfg.residual_scale * h[:, 0] + self.prior(x)
-        return sdf, h[:, 1:]
+        if self.prior is None:
+            return h[:, 0], h[:, 1:]
+        residual = self.cfg.residual_scale * h[:, 0]
+        if not self.cfg.residual_on_parts:
+            residual = residual * self.prior.outside_parts(x)
+        return residual + self.prior(x), h[:, 1:]
 
     def sdf(self, x: Tensor, latent: Tensor | None = None) -> Tensor:
         """x: [N, 3] -> [N]"""

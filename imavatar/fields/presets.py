@@ -67,6 +67,10 @@ class GeometryConfig:
     residual_scale: float = 1.0
     """with the template sdf: the network's sdf is scaled by this before the template's is added,
     so below 1 the surface moves slower than the features the texture reads"""
+    residual_on_parts: bool = True
+    """with the template sdf's part grids: False fades the network's sdf out over the small parts' boxes
+    (the eyeballs and the lids round them), which keep the template's surface (True: the residual acts
+    everywhere, what checkpoints written before this option have)"""
 
     def __post_init__(self):
         if self.encoding not in ENCODINGS:

@@ -45,6 +45,7 @@ FACE_LANDMARKS = slice(17, 68)  # brows, nose, eyes and mouth of the 68 (not the
 FACE_PAD = 0.15  # the face grid's margin around those landmarks, as a fraction of their extent
 FACE_DEPTH = 0.5  # how far behind the landmarks the face box reaches (the mouth's inside), a fraction of their width
 FACE_RAMP = 2.0  # main cells over which the face grid fades into the main grid inside its box faces
+PART_FADE = 2.0  # main cells over which a learned residual fades out inside a small part's box faces
 
 
 def bake_signed_distance(surface: TemplateSurface, lo: np.ndarray, hi: np.ndarray, resolution: int,
@@ -423,6 +424,16 @@ class TemplateSDF(nn.Module):
             return sdf
         face = grid_lookup(self.face_grid, self.face_lo, self.face_hi, f, x[idx], node_grad)
         return sdf + torch.zeros_like(sdf).index_put((idx,), w[idx] * (face - sdf[idx]))
+
+    def outside_parts(self, x: Tensor) -> Tensor:
+        """x: [N, 3] -> [N] weight, 0 deep inside a small part's box (the eyeballs), 1 outside all of them,
+        a smoothstep over PART_FADE main cells between: where a residual over the template may act."""
+        self.ensure()
+        ramp = PART_FADE * ((self.hi - self.lo) / (self.resolution - 1)).max().to(x)
+        keep = torch.ones_like(x[:, 0])
+        for p in range(self.part_grid.shape[0]):
+            keep = keep * (1 - box_fade(x, self.part_lo[p], self.part_hi[p], ramp))
+        return keep
 
     def forward(self, x: Tensor) -> Tensor:
         """x: [N, 3] -> sdf [N] (differentiable in x)"""

@@ -17,7 +17,7 @@ INITS = ("template", "sphere")
 LEGACY = {"init": "sphere", "flame_distance_weight": 0.0, "lr_warmup": 0, "deformation_init": "distill",
           "grad_clip": 0.0, "geometry_init": "fit", "template_prior_sampling": "vertex", "template_sdf_smooth": 0,
           "template_sdf_parts": False, "template_sdf_gradient": "cell",
-          "template_sdf_face": 0.0, "eikonal_region": "cube"}
+          "template_sdf_face": 0.0, "eikonal_region": "cube", "sdf_residual_on_parts": True}
 DEFORMATION_INITS = ("prior", "distill")
 EIKONAL_REGIONS = ("template", "cube")
 GEOMETRY_INITS = ("prior", "fit")
@@ -91,7 +91,8 @@ class TrainConfig:
     """grid resolution of the 'prior' sdf start"""
     sdf_residual_scale: float = 1.0
     """'prior' sdf start: the learned sdf residual is scaled by this (below 1: the surface moves
-    slower than the texture's geometry features)"""
+    slower than the texture's geometry features; 0: the template's surface stays as baked and the
+    network only gives the texture its features, the reference a learned surface must beat)"""
     sdf_residual_beta: float = 100.0
     """'prior' sdf start: Softplus sharpness of the geometry network, the residual over the template
     (IDR's 100 is nearly a ReLU: the residual's gradient jumps at every unit's kink, a speckle in the
@@ -100,6 +101,11 @@ class TrainConfig:
     """'prior' sdf start: the template's small parts (the eyeballs) on finer grids of their own
     (untrained 5.55 against 5.91 deg test normal error on the demo subject; trained, see
     benchmarks/README.md)"""
+    sdf_residual_on_parts: bool = False
+    """'prior' sdf start (with --template-sdf-parts): the learned residual acts on the small parts too (the
+    eyeballs and the lids round them). Off (default) it fades out over their boxes: there the images show
+    the gaze, an iris moving over a rigid ball, which a canonical residual cannot hold, and it carved rings
+    round the eyes instead (test normal error 4.41 against 5.02 deg on the demo subject; benchmarks/README.md)"""
     template_sdf_smooth: int = 2
     """'prior' sdf start: Loop subdivision levels of the template before the bake, so the start has
     smooth normals rather than the facets' (fields/template_sdf.py)"""
@@ -213,11 +219,13 @@ class TrainConfig:
                             ("albedo_smoothness_points", self.albedo_smoothness_points)):
             if value < 1:
                 raise ImavatarError(f"--{name.replace('_', '-')} must be >= 1, got {value}")
+        if self.sdf_residual_scale < 0:
+            raise ImavatarError(f"--sdf-residual-scale must be >= 0 (0: the template's surface stays as baked), "
+                                f"got {self.sdf_residual_scale}")
         if self.grad_clip < 0:
             raise ImavatarError(f"--grad-clip must be >= 0 (0 = off), got {self.grad_clip}")
         for name, value in (("table_lr_factor", self.table_lr_factor), ("shading_lr_factor", self.shading_lr_factor),
                             ("geometry_lr_factor", self.geometry_lr_factor),
-                            ("sdf_residual_scale", self.sdf_residual_scale),
                             ("sdf_residual_beta", self.sdf_residual_beta),
                             ("albedo_smoothness_radius", self.albedo_smoothness_radius)):
             if not value > 0:

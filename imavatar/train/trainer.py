@@ -105,6 +105,7 @@ class Trainer:
                 fields.geometry.template_sdf_gradient = cfg.template_sdf_gradient
                 fields.geometry.template_sdf_face = cfg.template_sdf_face if cfg.template_sdf_parts else 0.0
                 fields.geometry.residual_scale = cfg.sdf_residual_scale
+                fields.geometry.residual_on_parts = cfg.sdf_residual_on_parts or not cfg.template_sdf_parts
                 fields.geometry.softplus_beta = cfg.sdf_residual_beta
         self.avatar = build_avatar(self.spec, cfg.preset, device=self.device, method=cfg.method, fields=fields)
         # methods that always carry a per-frame code (NerFACE) say how long it is

@@ -373,6 +373,45 @@ def test_the_residual_scale_scales_what_the_network_adds_to_the_template(sphere_
     assert torch.allclose(added[1], 0.1 * added[0], atol=1e-6)
 
 
+def _eyeball_template():
+    """A big sphere with a small one standing out of it (the eyeball case), parts on their own grids."""
+    big = trimesh.creation.icosphere(subdivisions=3, radius=RADIUS)
+    small = trimesh.creation.icosphere(subdivisions=2, radius=0.1)
+    centre = torch.tensor([0.0, 0.0, RADIUS - 0.03])
+    mesh = trimesh.util.concatenate([big, small.apply_translation(centre.numpy())])
+    verts, faces = torch.tensor(mesh.vertices, dtype=torch.float32), torch.tensor(mesh.faces)
+    lo, hi = template_box(verts.double().numpy())
+    main, parts = bake_parts(verts, faces, lo, hi, 24, n_dense=20_000)
+    return TemplateSDF(24, lambda: (main, torch.from_numpy(lo), torch.from_numpy(hi), parts)), centre
+
+
+def test_a_residual_kept_off_the_parts_fades_out_over_their_boxes():
+    prior, centre = _eyeball_template()
+    prior.ensure()
+    fields = []
+    for on_parts in (True, False):
+        torch.manual_seed(0)
+        field = GeometryField(GeometryConfig(n_layers=2, hidden=32, feature_dim=8, n_freqs=2,
+                                             residual_on_parts=on_parts)).double()
+        field.attach_prior(prior.double())
+        with torch.no_grad():
+            field.layers[-1].bias[0] = 0.05  # a trained residual
+        fields.append(field)
+    lo, hi = prior.part_lo[0], prior.part_hi[0]
+    ramp = 2.0 * float(((prior.hi - prior.lo) / 23).max())
+    g = torch.Generator().manual_seed(5)
+    deep = lo + ramp + torch.rand(500, 3, generator=g, dtype=torch.float64) * (hi - lo - 2 * ramp)
+    far = centre.double() + torch.tensor([0.0, 0.0, -2.0 * RADIUS]) + torch.rand(500, 3, generator=g) * 0.1
+    with torch.no_grad():
+        assert torch.equal(fields[1].sdf(deep), prior(deep))  # the part keeps the template's surface
+        assert torch.equal(fields[1].sdf(far), fields[0].sdf(far))  # beyond its box the residual acts as before
+        assert float((fields[0].sdf(deep) - prior(deep)).abs().min()) > 0.01
+    # value and gradient continuous through the fade, twice differentiable (normals, eikonal)
+    x = (lo + torch.rand(40, 3, generator=g, dtype=torch.float64) * (hi - lo)).requires_grad_(True)
+    assert torch.autograd.gradcheck(fields[1].sdf, (x,))
+    assert torch.autograd.gradgradcheck(fields[1].sdf, (x,))
+
+
 def test_loading_a_state_dict_does_not_bake_again(sphere_sdf):
     state = sphere_sdf.state_dict()
     calls = []

@@ -100,6 +100,7 @@ def test_every_init_trains_saves_resumes_and_evaluates(tiny_dataset, tmp_path, i
         assert not has_sdf or (avatar.geometry.prior.part_grid.shape[0] > 0) == parts  # the eyeballs' own grids
         assert not has_sdf or avatar.geometry.prior.gradient == cfg.template_sdf_gradient
         assert not has_sdf or (avatar.geometry.prior.face_resolution > 0) == parts  # the face grid comes with parts
+        assert avatar.geometry.cfg.residual_on_parts == (not (has_sdf and parts))  # the eyes keep the template's
         assert avatar.geometry.activation.beta == (cfg.sdf_residual_beta if has_sdf else 100.0)
     x = torch.rand(64, 3) * 0.6 - 0.3
     with torch.no_grad():
@@ -152,21 +153,23 @@ def test_checkpoints_without_the_new_options_keep_their_old_behaviour():
     old = TrainConfig().to_dict()
     for key in ("init", "flame_distance_weight", "lr_warmup", "deformation_init", "grad_clip", "geometry_init",
                 "template_prior_sampling", "template_sdf_smooth", "template_sdf_parts", "template_sdf_gradient",
-                "template_sdf_face", "eikonal_region"):
+                "template_sdf_face", "eikonal_region", "sdf_residual_on_parts"):
         old.pop(key)
     cfg = TrainConfig.from_dict(old)
     assert (cfg.init, cfg.flame_distance_weight, cfg.lr_warmup, cfg.deformation_init, cfg.grad_clip,
             cfg.geometry_init, cfg.template_prior_sampling, cfg.template_sdf_smooth, cfg.template_sdf_parts,
-            cfg.template_sdf_gradient, cfg.template_sdf_face, cfg.eikonal_region) == (
-        "sphere", 0.0, 0, "distill", 0.0, "fit", "vertex", 0, False, "cell", 0.0, "cube")
+            cfg.template_sdf_gradient, cfg.template_sdf_face, cfg.eikonal_region, cfg.sdf_residual_on_parts) == (
+        "sphere", 0.0, 0, "distill", 0.0, "fit", "vertex", 0, False, "cell", 0.0, "cube", True)
     assert TrainConfig.from_dict(TrainConfig().to_dict()) == TrainConfig()
     # the architecture a checkpoint stored before the prior's sampling was a choice: nearest vertices
     stored = preset("cpu").to_dict()
     del stored["deformation"]["prior_sampling"], stored["geometry"]["template_sdf_smooth"]
     del stored["geometry"]["template_sdf_gradient"], stored["geometry"]["template_sdf_face"]
+    del stored["geometry"]["residual_on_parts"]
     old_fields = FieldsConfig.from_dict(stored)
     assert old_fields.deformation.prior_sampling == "vertex" and old_fields.geometry.template_sdf_smooth == 0
     assert old_fields.geometry.template_sdf_gradient == "cell" and old_fields.geometry.template_sdf_face == 0.0
+    assert old_fields.geometry.residual_on_parts
 
 
 def test_flat_configs_map_to_the_nested_tracer_settings():
@@ -193,7 +196,7 @@ def test_bad_init_is_one_clear_line():
                                          (dict(geometry_init="mesh"), "--geometry-init must be one of"),
                                          (dict(template_sdf_resolution=1), "--template-sdf-resolution"),
                                          (dict(geometry_lr_factor=0.0), "--geometry-lr-factor must be positive"),
-                                         (dict(sdf_residual_scale=-1.0), "--sdf-residual-scale must be positive"),
+                                         (dict(sdf_residual_scale=-1.0), "--sdf-residual-scale must be >= 0"),
                                          (dict(sdf_residual_beta=0.0), "--sdf-residual-beta must be positive"),
                                          (dict(template_sdf_smooth=5), "--template-sdf-smooth must be 0-3"),
                                          (dict(template_prior_sampling="node"), "--template-prior-sampling must be"),
@@ -223,3 +226,15 @@ def test_the_geometry_network_learns_at_its_own_rate_and_the_default_keeps_the_o
     plain = parameter_groups(avatar, 10.0, 25.0)
     assert [g["lr_factor"] for g in plain] == [1.0, 25.0]
     assert sum(len(g["params"]) for g in plain) == sum(len(g["params"]) for g in slow)
+
+
+def test_a_residual_scale_of_zero_keeps_the_templates_surface_while_the_features_learn(tiny_dataset, tmp_path):
+    cfg = tiny_config(init="template", template_sdf_resolution=24, sdf_residual_scale=0.0, init_deformation_steps=0)
+    trainer = Trainer(tiny_dataset, tmp_path / "run", cfg, progress=False)
+    geometry = trainer.avatar.geometry
+    before = [p.detach().clone() for p in geometry.layers.parameters()]
+    trainer.run(iters=3)
+    x = torch.rand(256, 3) * 0.8 - 0.4
+    with torch.no_grad():
+        assert torch.equal(geometry.sdf(x), geometry.prior(x))  # the surface is the baked template's
+    assert any(not torch.equal(a, b) for a, b in zip(before, geometry.layers.parameters()))  # the features learn
