@@ -51,8 +51,10 @@ def detail_markdown(metrics: dict) -> list[str]:
         rows = [{"geometry": who, "layers": layers, **src[layers]}
                 for who, src in (("avatar", fit), ("template start", fit.get("template_start")))
                 if src for layers in ("identity", "all_detail")]
+        normals = [{"geometry": who, "canonical normal error (deg)": src["normal_error_deg"]}
+                   for who, src in (("avatar", fit), ("template start", fit.get("template_start"))) if src]
         text += [f"## the subject's own detail ({fit['vertices']} face vertices, truth rms {fit['truth_rms_mm']:.2f} mm)",
-                 "", markdown_table(rows), ""]
+                 "", markdown_table(rows), "", markdown_table(normals), ""]
     if metrics.get("ceiling"):
         text += ["## ceiling (the subject's surface on the avatar's grids)", "", markdown_table([metrics["ceiling"]]), ""]
     return text
@@ -120,9 +122,12 @@ def report(args, metrics: dict) -> int:
     fit = metrics.get("detail_fit")
     if fit:
         start = fit.get("template_start", {}).get("identity")
+        start_normal = fit.get("template_start", {}).get("normal_error_deg")
         print(f"subject's identity offsets ({fit['truth_rms_mm']:.2f} mm rms): learned with rms error "
               f"{fit['identity']['rms_error_mm']:.2f} mm, correlation {fit['identity']['correlation']:.2f}"
-              + (f" (template start {start['rms_error_mm']:.2f} mm, {start['correlation']:.2f})" if start else ""))
+              + (f" (template start {start['rms_error_mm']:.2f} mm, {start['correlation']:.2f})" if start else "")
+              + f"; canonical normal error {fit['normal_error_deg']:.2f} deg"
+              + (f" (template start {start_normal:.2f})" if start_normal is not None else ""))
     if metrics.get("ceiling"):
         c = metrics["ceiling"]
         print(f"ceiling (the subject's surface on the avatar's grids): face PSNR {format_value(c['face_psnr'])} dB, "

@@ -91,6 +91,8 @@ def test_the_detail_fit_scores_the_template_start_at_the_truth_and_the_subjects_
     for layers in ("identity", "all_detail"):
         assert own[layers]["correlation"] > 0.9 and own[layers]["slope"] == pytest.approx(1.0, abs=0.2)
         assert own[layers]["rms_error_mm"] < 0.35 * fit["truth_rms_mm"]
+    # and its slopes: the subject's own normals, where the template's miss the detail (measured 2.1 against 7.9 deg at 64^3)
+    assert own["normal_error_deg"] < 0.4 * fit["template_start"]["normal_error_deg"]
 
 
 def test_the_detail_fit_needs_an_sdf_of_the_subjects_own_head():
