@@ -66,15 +66,21 @@ def test_a_union_of_piercing_parts_is_baked_as_the_minimum_of_their_distances():
     assert float((got - exact)[clear & (exact.abs() < 0.05)].abs().max()) < 5e-3
 
 
-def test_small_parts_on_their_own_grids_keep_the_crease_where_they_leave_the_big_one():
-    # the eyeball case again: on one grid the min() is blended over a cell at the crease, so the
-    # normals of the small part's rim are tilted toward the big part's; on its own grid they are not
-    big = trimesh.creation.icosphere(subdivisions=4, radius=RADIUS)
-    small = trimesh.creation.icosphere(subdivisions=3, radius=0.1)
+def _eyeball_case(big_subdivisions: int, small_subdivisions: int) -> tuple:
+    """A big sphere with a small one standing out of it (the eyeball case) -> vertices [V, 3], faces [F, 3],
+    the small one's centre [3], the template box's lo and hi."""
+    big = trimesh.creation.icosphere(subdivisions=big_subdivisions, radius=RADIUS)
+    small = trimesh.creation.icosphere(subdivisions=small_subdivisions, radius=0.1)
     centre = torch.tensor([0.0, 0.0, RADIUS - 0.03])
     mesh = trimesh.util.concatenate([big, small.apply_translation(centre.numpy())])
     verts, faces = torch.tensor(mesh.vertices, dtype=torch.float32), torch.tensor(mesh.faces)
-    lo, hi = template_box(verts.double().numpy())
+    return (verts, faces, centre, *template_box(verts.double().numpy()))
+
+
+def test_small_parts_on_their_own_grids_keep_the_crease_where_they_leave_the_big_one():
+    # the eyeball case again: on one grid the min() is blended over a cell at the crease, so the
+    # normals of the small part's rim are tilted toward the big part's; on its own grid they are not
+    verts, faces, centre, lo, hi = _eyeball_case(4, 3)
     main, parts = bake_parts(verts, faces, lo, hi, 32, n_dense=60_000)
     assert parts[0].shape[0] == 1 and parts[0].shape[1] > 32  # the small sphere, on a finer grid
     split = TemplateSDF(32, lambda: (main, torch.from_numpy(lo), torch.from_numpy(hi), parts))
@@ -373,20 +379,10 @@ def test_the_residual_scale_scales_what_the_network_adds_to_the_template(sphere_
     assert torch.allclose(added[1], 0.1 * added[0], atol=1e-6)
 
 
-def _eyeball_template():
-    """A big sphere with a small one standing out of it (the eyeball case), parts on their own grids."""
-    big = trimesh.creation.icosphere(subdivisions=3, radius=RADIUS)
-    small = trimesh.creation.icosphere(subdivisions=2, radius=0.1)
-    centre = torch.tensor([0.0, 0.0, RADIUS - 0.03])
-    mesh = trimesh.util.concatenate([big, small.apply_translation(centre.numpy())])
-    verts, faces = torch.tensor(mesh.vertices, dtype=torch.float32), torch.tensor(mesh.faces)
-    lo, hi = template_box(verts.double().numpy())
-    main, parts = bake_parts(verts, faces, lo, hi, 24, n_dense=20_000)
-    return TemplateSDF(24, lambda: (main, torch.from_numpy(lo), torch.from_numpy(hi), parts)), centre
-
-
 def test_a_residual_kept_off_the_parts_fades_out_over_their_boxes():
-    prior, centre = _eyeball_template()
+    verts, faces, centre, lo, hi = _eyeball_case(3, 2)
+    main, parts = bake_parts(verts, faces, lo, hi, 24, n_dense=20_000)
+    prior = TemplateSDF(24, lambda: (main, torch.from_numpy(lo), torch.from_numpy(hi), parts))
     prior.ensure()
     fields = []
     for on_parts in (True, False):
