@@ -91,16 +91,17 @@ def run(args) -> int:
     if args.ceiling and subject is None:
         raise ImavatarError(f"{args.data}: --ceiling needs a synthetic dataset rendered with --detail full "
                             f"(its {args.split} split records no detailed subject)")
+    ceiling = with_subject_surface(trained, subject) if args.ceiling else None  # refuses before the evaluation
     res = args.res or int(trained.config["resolution"])
     metrics = evaluate(trained, args.data, args.split, res, args.tracer, args.mesh_res, max_frames=args.max_frames,
                        image_dir=args.images, progress=not args.quiet)
     if subject is not None:
         metrics["detail_fit"] = detail_fit(trained.avatar, subject)
-    if args.ceiling:
-        ceiling = evaluate(with_subject_surface(trained, subject), args.data, args.split, res, args.tracer,
-                           args.mesh_res, max_frames=args.max_frames, progress=not args.quiet)
-        metrics["ceiling"] = {"face_psnr": ceiling["face"]["psnr"], "face_ssim": ceiling["face"]["ssim"],
-                              "normal_error_deg": ceiling["normal_error_deg"]}
+    if ceiling is not None:
+        m = evaluate(ceiling, args.data, args.split, res, args.tracer, args.mesh_res, max_frames=args.max_frames,
+                     progress=not args.quiet)
+        metrics["ceiling"] = {"face_psnr": m["face"]["psnr"], "face_ssim": m["face"]["ssim"],
+                              "normal_error_deg": m["normal_error_deg"]}
     return report(args, metrics)
 
 

@@ -69,10 +69,11 @@ def _normal_error_deg(sdf, points, normals) -> float:
 @torch.no_grad()
 def detail_fit(avatar, subject) -> dict | None:
     """avatar (a canonical `geometry` sdf field in the base head's canonical space), subject (DetailedHead)
-    -> {'vertices', 'truth_rms_mm', 'identity': fit, 'all_detail': fit, 'normal_error_deg', 'template_start':
-    {the same three} (only with a template sdf)}; each fit is rms_error_mm / mean_error_mm / correlation / slope. None for avatars without a
-    canonical sdf or built on another head (their canonical space is not the subject's). The template
-    itself scores rms_error_mm = truth_rms_mm, correlation 0."""
+    -> {'vertices', 'truth_rms_mm', 'identity': fit, 'all_detail': fit, 'normal_error_deg',
+    'template_start': {the same three} (only with a template sdf)}; each fit is rms_error_mm /
+    mean_error_mm / correlation / slope. None for avatars without a canonical sdf or built on another
+    head (their canonical space is not the subject's). The template itself scores rms_error_mm =
+    truth_rms_mm, correlation 0."""
     geometry, head = getattr(avatar, "geometry", None), getattr(avatar, "head", None)
     if geometry is None or not hasattr(geometry, "sdf") or (head is not None and head.spec.name != subject.spec.name):
         return None
@@ -85,11 +86,13 @@ def detail_fit(avatar, subject) -> dict | None:
     own = subject.canonical_mesh()  # [V, 3] the subject's surface, and its normals
     own_normals = torch.from_numpy(vertex_normals(own.double().numpy(), subject.faces.numpy()))
     own, own_normals = own[torch.from_numpy(where)].to(v), own_normals[torch.from_numpy(where)]
-    for key, sdf in (("avatar", geometry.sdf), ("template_start", getattr(geometry, "prior", None))):
-        if sdf is None:
-            continue
+
+    def scores(sdf) -> dict:
         learned = -sdf(v).double().cpu().numpy() * to_mm
-        fits = {name: _fit(learned, h) for name, h in heights.items()}
-        fits["normal_error_deg"] = _normal_error_deg(sdf, own, own_normals)
-        out.update(fits) if key == "avatar" else out.update({key: fits})
+        return {**{name: _fit(learned, h) for name, h in heights.items()},
+                "normal_error_deg": _normal_error_deg(sdf, own, own_normals)}
+
+    out.update(scores(geometry.sdf))
+    if getattr(geometry, "prior", None) is not None:
+        out["template_start"] = scores(geometry.prior)
     return out
