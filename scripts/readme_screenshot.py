@@ -5,7 +5,8 @@
 Starts a private Xvfb, opens `imavatar-view CKPT --view side` with every slider set to test frame K's
 parameters (expression and pose round-trip exactly through the sliders), waits until its status file
 says the implicit view is rendered, screenshots the whole window (panel included) with ImageMagick's
-`import`, and puts the subject's ground-truth image and normals of that frame beside it. Needs Xvfb and imagemagick (scripts/setup.sh installs both).
+`import`, and puts the subject's ground-truth image and normals of that frame beside it. Needs Xvfb and
+imagemagick (scripts/setup.sh installs both).
 """
 from __future__ import annotations
 
