@@ -48,11 +48,10 @@ def detail_markdown(metrics: dict) -> list[str]:
     text = []
     fit = metrics.get("detail_fit")
     if fit:
+        sources = [(who, src) for who, src in (("avatar", fit), ("template start", fit.get("template_start"))) if src]
         rows = [{"geometry": who, "layers": layers, **src[layers]}
-                for who, src in (("avatar", fit), ("template start", fit.get("template_start")))
-                if src for layers in ("identity", "all_detail")]
-        normals = [{"geometry": who, "canonical normal error (deg)": src["normal_error_deg"]}
-                   for who, src in (("avatar", fit), ("template start", fit.get("template_start"))) if src]
+                for who, src in sources for layers in ("identity", "all_detail")]
+        normals = [{"geometry": who, "canonical normal error (deg)": src["normal_error_deg"]} for who, src in sources]
         text += [f"## the subject's own detail ({fit['vertices']} face vertices, truth rms {fit['truth_rms_mm']:.2f} mm)",
                  "", markdown_table(rows), "", markdown_table(normals), ""]
     if metrics.get("ceiling"):

@@ -25,15 +25,15 @@ def detailed_subject(split: Split):
     None when the split records none (real data, `--detail none`, a head that cannot be rebuilt here)."""
     from ..errors import ImavatarError
     from ..morphable.detail import DetailedHead
-    from ..morphable.subject import resolve_subject
+    from ..train.trainer import training_subject
 
     meta = split.sequences[0].extra.get("synthetic")
     detail = meta.get("detail") if isinstance(meta, dict) else None
     if not isinstance(detail, dict) or detail.get("level") != "full" or "seed" not in detail:
         return None
-    try:
-        spec = resolve_subject(str(meta["subject"]), shape_params=split.sequences[0].shape_params)
-    except (ImavatarError, KeyError):
+    try:  # the head the dataset records, resolved as training resolves it
+        spec, _ = training_subject(split, None, None)
+    except ImavatarError:
         return None
     return DetailedHead(spec, seed=int(detail["seed"])).float()
 

@@ -411,13 +411,17 @@ class TemplateSDF(nn.Module):
                                 node_gradients(self.face_grid, self.face_lo, self.face_hi, f) if f else None)
         return self._node_grads
 
+    def _main_cell(self, x: Tensor) -> Tensor:
+        """The main grid's largest cell side, a 0-d tensor of x's dtype and device (no host sync)."""
+        return ((self.hi - self.lo) / (self.resolution - 1)).max().to(x)
+
     def _with_face(self, sdf: Tensor, x: Tensor, node_grad: Tensor | None) -> Tensor:
         """The main grid's sdf [N] at x [N, 3] -> with the face grid's values inside its box, faded in over
         FACE_RAMP main cells from its faces (only the points inside look it up)."""
         f = self.face_resolution
         if not f:
             return sdf
-        ramp = FACE_RAMP * ((self.hi - self.lo) / (self.resolution - 1)).max().to(x)  # a tensor: no device sync
+        ramp = FACE_RAMP * self._main_cell(x)
         w = box_fade(x, self.face_lo, self.face_hi, ramp)
         idx = (w.detach() > 0).nonzero()[:, 0]
         if not len(idx):
@@ -429,7 +433,7 @@ class TemplateSDF(nn.Module):
         """x: [N, 3] -> [N] weight, 0 deep inside a small part's box (the eyeballs), 1 outside all of them,
         a smoothstep over PART_FADE main cells between: where a residual over the template may act."""
         self.ensure()
-        ramp = PART_FADE * ((self.hi - self.lo) / (self.resolution - 1)).max().to(x)
+        ramp = PART_FADE * self._main_cell(x)
         keep = torch.ones_like(x[:, 0])
         for p in range(self.part_grid.shape[0]):
             keep = keep * (1 - box_fade(x, self.part_lo[p], self.part_hi[p], ramp))
