@@ -22,6 +22,9 @@ def add_arguments(parser) -> None:
     parser.add_argument("--ceiling", action="store_true",
                         help="synthetic data (--detail full): also score the avatar with the subject's own surface "
                              "baked on its grids, what a perfectly learned geometry would reach (template sdf starts)")
+    parser.add_argument("--ceiling-layers", action="store_true",
+                        help="with --ceiling: also the ceiling of each of the subject's layers alone (identity; "
+                             "relief and hair; none: the base head), what learning each would be worth")
     parser.add_argument("--device", default="auto")
     add_trust_option(parser)
     parser.add_argument("--quiet", action="store_true")
@@ -56,6 +59,10 @@ def detail_markdown(metrics: dict) -> list[str]:
                  "", markdown_table(rows), "", markdown_table(normals), ""]
     if metrics.get("ceiling"):
         text += ["## ceiling (the subject's surface on the avatar's grids)", "", markdown_table([metrics["ceiling"]]), ""]
+    if metrics.get("ceiling_layers"):
+        rows = [{"subject's layers": name, **row} for name, row in metrics["ceiling_layers"].items()]
+        text += ["## ceiling by layer (only these layers of the subject on the avatar's grids)", "",
+                 markdown_table(rows), ""]
     return text
 
 
@@ -75,11 +82,13 @@ def evaluate_head(args) -> dict:
 def run(args) -> int:
     from imavatar.data.locate import open_split
     from imavatar.errors import ImavatarError
-    from imavatar.eval.ceiling import with_subject_surface
+    from imavatar.eval.ceiling import layer_ceilings, with_subject_surface
     from imavatar.eval.detail_fit import detail_fit, detailed_subject
     from imavatar.eval.evaluate import evaluate
     from imavatar.train.model_io import load_trained_avatar, resolve_device
 
+    if args.ceiling_layers and not args.ceiling:
+        raise ImavatarError("--ceiling-layers: add --ceiling (the layers are parts of the ceiling's subject)")
     if is_head(args.checkpoint):
         if args.ceiling:
             raise ImavatarError(f"--ceiling: {args.checkpoint} is a head; the ceiling is of a trained checkpoint's grids")
@@ -92,15 +101,22 @@ def run(args) -> int:
                             f"(its {args.split} split records no detailed subject)")
     ceiling = with_subject_surface(trained, subject) if args.ceiling else None  # refuses before the evaluation
     res = args.res or int(trained.config["resolution"])
-    metrics = evaluate(trained, args.data, args.split, res, args.tracer, args.mesh_res, max_frames=args.max_frames,
-                       image_dir=args.images, progress=not args.quiet)
+
+    def scores(avatar, image_dir=None) -> dict:
+        return evaluate(avatar, args.data, args.split, res, args.tracer, args.mesh_res, max_frames=args.max_frames,
+                        image_dir=image_dir, progress=not args.quiet)
+
+    def headline(m: dict) -> dict:
+        return {"face_psnr": m["face"]["psnr"], "face_ssim": m["face"]["ssim"], "normal_error_deg": m["normal_error_deg"]}
+
+    metrics = scores(trained, args.images)
     if subject is not None:
         metrics["detail_fit"] = detail_fit(trained.avatar, subject)
     if ceiling is not None:
-        m = evaluate(ceiling, args.data, args.split, res, args.tracer, args.mesh_res, max_frames=args.max_frames,
-                     progress=not args.quiet)
-        metrics["ceiling"] = {"face_psnr": m["face"]["psnr"], "face_ssim": m["face"]["ssim"],
-                              "normal_error_deg": m["normal_error_deg"]}
+        metrics["ceiling"] = headline(scores(ceiling))
+    if args.ceiling_layers:
+        partial = layer_ceilings(trained, subject, ("identity", "relief+hair", "none"))
+        metrics["ceiling_layers"] = {name: headline(scores(avatar)) for name, avatar in partial.items()}
     return report(args, metrics)
 
 
@@ -131,5 +147,9 @@ def report(args, metrics: dict) -> int:
     if metrics.get("ceiling"):
         c = metrics["ceiling"]
         print(f"ceiling (the subject's surface on the avatar's grids): face PSNR {format_value(c['face_psnr'])} dB, "
+              f"normal error {format_value(c['normal_error_deg'])} deg")
+    for name, c in (metrics.get("ceiling_layers") or {}).items():
+        which = "none of the subject's layers (its base head)" if name == "none" else f"the subject's {name} only"
+        print(f"ceiling with {which}: face PSNR {format_value(c['face_psnr'])} dB, "
               f"normal error {format_value(c['normal_error_deg'])} deg")
     return 0

@@ -15,6 +15,10 @@ import torch
 
 from ..errors import ImavatarError
 from ..fields.template_sdf import TemplateSDF
+from ..morphable.detail import HEIGHT_LAYERS
+
+# the subject's height layers a partial ceiling keeps: what learning just those would reach
+LAYER_SETS = {"all": HEIGHT_LAYERS, "identity": ("identity",), "relief+hair": ("relief", "hair"), "none": ()}
 
 
 def with_subject_surface(trained, subject):
@@ -36,3 +40,10 @@ def with_subject_surface(trained, subject):
     avatar.geometry.prior = surface.to(avatar.device)
     avatar.geometry.cfg = replace(avatar.geometry.cfg, residual_scale=0.0)
     return replace(trained, avatar=avatar, coarse_mesh=None)
+
+
+def layer_ceilings(trained, subject, names=tuple(LAYER_SETS)) -> dict:
+    """The ceiling with each named set of LAYER_SETS' layers of the subject alone: {name: TrainedAvatar}. 'none' is
+    the dense base head on the grids (the template, finer); 'all' is with_subject_surface's ceiling. Where
+    the target lies between them says which of the subject's layers an avatar must learn to reach it."""
+    return {name: with_subject_surface(trained, subject.with_layers(LAYER_SETS[name])) for name in names}

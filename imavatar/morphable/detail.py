@@ -30,6 +30,7 @@ from .spec import HeadSpec
 from .subdivide import subdivide
 
 DETAIL_LEVELS = ("full", "none")
+HEIGHT_LAYERS = ("identity", "relief", "hair")  # DetailLayers' height fields, in the order they add up
 _SEED_TAG = 151  # keeps the detail's random stream apart from other users of the subject's seed
 
 
@@ -46,7 +47,17 @@ class DetailLayers:
     @property
     def offsets(self) -> np.ndarray:
         """[V, 3] rest-pose offsets (metres)."""
-        return (self.identity + self.relief + self.hair)[:, None] * self.normals
+        return self.offsets_of(HEIGHT_LAYERS)
+
+    def offsets_of(self, layers) -> np.ndarray:
+        """layers: names from HEIGHT_LAYERS -> [V, 3] rest-pose offsets (metres) of those layers alone."""
+        unknown = [k for k in layers if k not in HEIGHT_LAYERS]
+        if unknown:
+            raise ImavatarError(f"detail layers: unknown {unknown}, expected some of {list(HEIGHT_LAYERS)}")
+        height = np.zeros(len(self.normals))
+        for k in layers:
+            height = height + getattr(self, k)
+        return height[:, None] * self.normals
 
 
 def subject_seed(name: str) -> int:
@@ -102,7 +113,18 @@ class DetailedHead(nn.Module):
         self.base = MorphableHead(dense, scale)
         self.register_buffer("faces", self.base.faces)  # [F, 3]
         self.register_buffer("colors", torch.tensor(self.layers.colors))  # [V, 3]
+        self.scale = float(scale)
         self.register_buffer("offsets", torch.tensor(self.layers.offsets, dtype=torch.float32) * scale)  # [V, 3]
+
+    def with_layers(self, layers) -> "DetailedHead":
+        """A copy carrying only the named height layers (HEIGHT_LAYERS; none: the dense base head itself),
+        the colours unchanged: what learning just those layers of the subject would give."""
+        import copy
+
+        head = copy.deepcopy(self)
+        head.offsets = torch.tensor(self.layers.offsets_of(layers), dtype=self.offsets.dtype,
+                                    device=self.offsets.device) * self.scale
+        return head
 
     @property
     def spec(self) -> HeadSpec:

@@ -12,7 +12,7 @@ from imavatar.cli import main
 from imavatar.data.locate import open_split
 from imavatar.data.synth import SynthConfig, generate
 from imavatar.errors import ImavatarError
-from imavatar.eval.ceiling import with_subject_surface
+from imavatar.eval.ceiling import LAYER_SETS, layer_ceilings, with_subject_surface
 from imavatar.eval.detail_fit import detail_fit, detailed_subject
 from imavatar.fields.presets import preset
 from imavatar.methods import build_avatar
@@ -65,6 +65,34 @@ def test_the_ceiling_avatar_has_the_subjects_surface_and_no_residual():
     assert len(x) > 1000 and float(own.abs().median()) < 0.2 * float(template.abs().median())
     assert ceiling.coarse_mesh is None and trained.coarse_mesh is not None  # the fast path's seeds are rebuilt
     assert ceiling.avatar.geometry.prior.face_resolution > 0
+
+
+def test_a_subject_with_some_layers_carries_just_those_and_with_none_is_its_base_head():
+    subject = DetailedHead(resolve_subject("builtin:0")).float()
+    parts = {name: subject.with_layers(LAYER_SETS[name]).offsets for name in ("identity", "relief+hair", "none")}
+    assert torch.equal(subject.with_layers(LAYER_SETS["all"]).offsets, subject.offsets)
+    assert torch.allclose(parts["identity"] + parts["relief+hair"], subject.offsets, atol=1e-7)
+    assert float(parts["identity"].abs().max()) > 0 and float(parts["relief+hair"].abs().max()) > 0
+    assert not torch.equal(parts["identity"], subject.offsets)  # the layers are not all the identity
+    with torch.no_grad():
+        assert torch.equal(subject.with_layers(()).canonical_mesh(), subject.base.canonical_mesh())
+    assert float(subject.offsets.abs().max()) > 0  # the copy leaves the subject alone
+    with pytest.raises(ImavatarError, match=r"detail layers: unknown \['wrinkles'\]"):
+        subject.with_layers(("wrinkles",))
+
+
+def test_the_ceiling_by_layer_bakes_just_those_layers():
+    spec = resolve_subject("builtin:0")
+    subject = DetailedHead(spec).float()
+    trained = _trained(spec, 48)
+    partial = layer_ceilings(trained, subject, ("identity", "none"))
+    assert list(partial) == ["identity", "none"]
+    with torch.no_grad():
+        v = subject.with_layers(LAYER_SETS["identity"]).canonical_mesh()
+        x = v[subject.with_layers(LAYER_SETS["identity"]).offsets.norm(dim=-1) > 0.004]  # identity over 1 mm
+        own, base = partial["identity"].avatar.geometry.sdf(x), partial["none"].avatar.geometry.sdf(x)
+    # the identity's vertices lie on its own ceiling's surface, not on the base head's
+    assert len(x) > 100 and float(own.abs().median()) < 0.2 * float(base.abs().median())
 
 
 def test_an_avatar_without_a_template_sdf_has_no_ceiling():
@@ -134,10 +162,20 @@ def test_eval_of_a_checkpoint_on_detailed_data_reports_the_detail_fit_and_the_ce
     Trainer(data, tmp_path / "run", cfg, progress=False).run(iters=2)
     out = tmp_path / "m.json"
     assert main(["eval", str(tmp_path / "run" / "ckpt.pt"), "--data", str(data), "--out", str(out), "--ceiling",
-                 "--mesh-res", "24", "--quiet"]) == 0
+                 "--ceiling-layers", "--mesh-res", "24", "--quiet"]) == 0
     printed = capsys.readouterr().out
-    assert "identity offsets" in printed and "ceiling" in printed
+    assert "identity offsets" in printed and "ceiling" in printed and "its base head" in printed
     metrics = json.loads(out.read_text())
     assert metrics["detail_fit"]["identity"]["rms_error_mm"] > 0 and "template_start" in metrics["detail_fit"]
     assert metrics["ceiling"]["normal_error_deg"] is not None
-    assert "the subject's own detail" in out.with_suffix(".md").read_text()
+    assert set(metrics["ceiling_layers"]) == {"identity", "relief+hair", "none"}
+    assert all(row["normal_error_deg"] is not None for row in metrics["ceiling_layers"].values())
+    text = out.with_suffix(".md").read_text()
+    assert "the subject's own detail" in text and "ceiling by layer" in text
+
+
+def test_ceiling_layers_without_the_ceiling_is_one_line(tiny_dataset, tmp_path, capsys):
+    assert main(["eval", "builtin:0", "--data", str(tiny_dataset), "--out", str(tmp_path / "m.json"),
+                 "--ceiling-layers", "--quiet"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "--ceiling-layers: add --ceiling" in err and len(err.splitlines()) == 1
