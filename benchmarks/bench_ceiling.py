@@ -25,37 +25,18 @@ from pathlib import Path
 import numpy as np
 
 
-def shading_normal_gap(subject, expression, pose, levels: int = 2, n_samples: int = 100_000, seed: int = 0) -> dict:
-    """subject (DetailedHead), one frame's expression [50] and pose [15] -> the angle (deg, mean and median)
-    between the posed mesh's interpolated vertex normals and its Loop-smoothed surface's normals, at
-    area-uniform samples of the face's triangles."""
+def posed_gap(subject, expression, pose) -> dict:
+    """subject (DetailedHead), one frame's expression [50] and pose [15] -> the shading-normal gap of its
+    posed mesh over the face's triangles (those of the vertices the identity layer moves)."""
     import torch
-    from scipy.spatial import cKDTree
 
-    from imavatar.fields.template_sdf import loop_smoothed
-    from imavatar.mesh_utils import vertex_normals
+    from imavatar.eval.geometry_metrics import shading_normal_gap
 
     with torch.no_grad():
         verts = subject(torch.as_tensor(expression, dtype=torch.float32)[None],
                         torch.as_tensor(pose, dtype=torch.float32)[None]).vertices[0]
-    faces = subject.faces
-    v, f = verts.double().numpy(), faces.numpy()
-    face_region = (subject.layers.identity != 0)[f].all(1)
-    tri = v[f[face_region]]  # [T, 3, 3]
-    vn = vertex_normals(v, f)[f[face_region]]
-    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
-    rng = np.random.default_rng(seed)
-    pick = rng.choice(len(tri), n_samples, p=area / area.sum())
-    bary = rng.dirichlet([1.0, 1.0, 1.0], n_samples)
-    points = np.einsum("nk,nkd->nd", bary, tri[pick])
-    shading = np.einsum("nk,nkd->nd", bary, vn[pick])
-    shading /= np.linalg.norm(shading, axis=1, keepdims=True)
-    sv, sf = loop_smoothed(verts, faces, levels)
-    sv, sf = sv.double().numpy(), sf.numpy()
-    _, nearest = cKDTree(sv).query(points, workers=-1)
-    smooth = vertex_normals(sv, sf)[nearest]
-    angle = np.degrees(np.arccos(np.clip((shading * smooth).sum(1), -1.0, 1.0)))
-    return {"mean_deg": float(angle.mean()), "median_deg": float(np.median(angle)), "triangles": int(face_region.sum())}
+    faces = subject.faces.numpy()
+    return shading_normal_gap(verts.double().numpy(), faces, (subject.layers.identity != 0)[faces].all(1))
 
 
 def main() -> int:
@@ -99,7 +80,7 @@ def main() -> int:
             row[f"ceiling: {layers}"] = evaluate(avatar, data, "test", max_frames=args.eval_frames,
                                                  progress=False)["normal_error_deg"]
         frames = [split.frame(i) for i in np.linspace(0, len(split) - 1, args.gap_frames).round().astype(int)]
-        gaps = [shading_normal_gap(subject, seq.frames[f].expression, seq.frames[f].pose) for seq, f in frames]
+        gaps = [posed_gap(subject, seq.frames[f].expression, seq.frames[f].pose) for seq, f in frames]
         row["shading gap mean"] = float(np.mean([g["mean_deg"] for g in gaps]))
         row["shading gap median"] = float(np.mean([g["median_deg"] for g in gaps]))
         row["target (0.7x floor)"] = 0.7 * row["template only"]

@@ -94,3 +94,57 @@ def keypoint_error_px(pred, gt, *, context: str | None = None) -> float:
     if len(p) == 0:
         raise ImavatarError(f"{_inputs.where(context)}keypoints: no keypoints given")
     return float(np.linalg.norm(p - g, axis=-1).mean())
+
+
+def smooth_normals_at(verts: np.ndarray, faces: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """The mesh's interpolated vertex normals at its closest points to `points` [N, 3] (searched over the
+    triangles around each point's nearest vertex, exact on a mesh finer than the points' distance to it):
+    verts [V, 3], faces [F, 3] -> unit normals [N, 3]."""
+    from ..mesh_utils import vertex_normals
+
+    mesh = trimesh.Trimesh(verts, faces, process=False)
+    _, nearest = cKDTree(verts).query(points, workers=-1)
+    ring = mesh.vertex_faces[nearest]  # [N, K] padded with -1
+    n, k = ring.shape
+    pair_point, pair_face = np.repeat(np.arange(n), k), ring.reshape(-1)
+    valid = pair_face >= 0
+    pair_point, pair_face = pair_point[valid], pair_face[valid]
+    tri = verts[faces[pair_face]]  # [P, 3, 3]
+    closest = trimesh.triangles.closest_point(tri, points[pair_point])
+    dist = np.linalg.norm(closest - points[pair_point], axis=1)
+    order = np.lexsort((dist, pair_point))  # by point, then distance: the first of each point is its closest
+    first = order[np.r_[True, pair_point[order][1:] != pair_point[order][:-1]]]
+    bary = trimesh.triangles.points_to_barycentric(tri[first], closest[first])
+    normals = np.einsum("nk,nkd->nd", bary, vertex_normals(verts, faces)[faces[pair_face[first]]])
+    return normals / np.linalg.norm(normals, axis=1, keepdims=True).clip(min=1e-12)
+
+
+def shading_normal_gap(verts: np.ndarray, faces: np.ndarray, region: np.ndarray | None = None, levels: int = 2,
+                       n_samples: int = DEFAULT_SAMPLES, seed: int = 0) -> dict:
+    """How far a mesh's shading normals (its vertex normals interpolated over each triangle, what a
+    rasteriser shades and writes into a normal map) are from the normals of a smooth surface through
+    it, the mesh Loop-smoothed `levels` times: verts [V, 3], faces [F, 3], region [F] bool (triangles
+    sampled; default all) -> {'mean_deg', 'median_deg', 'triangles'} at n_samples area-uniform points
+    (each compared with the smoothed mesh's normal at its closest point). No smooth surface, an sdf's
+    level set included, scores much below this against such normal maps."""
+    import torch
+
+    from ..fields.template_sdf import loop_smoothed
+    from ..mesh_utils import vertex_normals
+
+    v, f = np.asarray(verts, np.float64), np.asarray(faces, np.int64)
+    region = np.ones(len(f), bool) if region is None else np.asarray(region, bool)
+    tri, vn = v[f[region]], vertex_normals(v, f)[f[region]]  # [T, 3, 3] each
+    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    if not region.any() or area.sum() <= 0:
+        raise ImavatarError("shading_normal_gap: the region has no triangle with an area")
+    rng = np.random.default_rng(seed)
+    pick = rng.choice(len(tri), n_samples, p=area / area.sum())
+    bary = rng.dirichlet([1.0, 1.0, 1.0], n_samples)  # [N, 3]
+    points = np.einsum("nk,nkd->nd", bary, tri[pick])
+    shading = np.einsum("nk,nkd->nd", bary, vn[pick])
+    shading /= np.linalg.norm(shading, axis=1, keepdims=True).clip(min=1e-12)
+    sv, sf = loop_smoothed(torch.from_numpy(v), torch.from_numpy(f), levels)
+    smooth = smooth_normals_at(sv.double().numpy(), sf.numpy(), points)
+    angle = np.degrees(np.arccos(np.clip((shading * smooth).sum(1), -1.0, 1.0)))
+    return {"mean_deg": float(angle.mean()), "median_deg": float(np.median(angle)), "triangles": int(region.sum())}

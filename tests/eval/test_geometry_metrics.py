@@ -85,3 +85,30 @@ def test_bad_keypoints():
         gm.keypoint_error_px(np.zeros((68, 2)), np.zeros((70, 2)))
     with pytest.raises(ImavatarError, match="NaN"):
         gm.keypoint_error_px(np.full((2, 2), np.nan), np.zeros((2, 2)))
+
+
+def test_smooth_normals_at_a_fine_spheres_closest_points_are_radial():
+    m = trimesh.creation.icosphere(subdivisions=5)
+    rng = np.random.default_rng(1)
+    p = rng.normal(size=(2000, 3))
+    p = p / np.linalg.norm(p, axis=1, keepdims=True) * rng.uniform(0.99, 1.01, (2000, 1))  # off the surface too
+    n = gm.smooth_normals_at(np.asarray(m.vertices), np.asarray(m.faces), p)
+    radial = p / np.linalg.norm(p, axis=1, keepdims=True)
+    angle = np.degrees(np.arccos(np.clip((n * radial).sum(1), -1, 1)))
+    assert angle.mean() < 0.05 and angle.max() < 0.3  # measured 0.03 and 0.17 deg (the facets' vertex normals)
+
+
+def test_the_shading_normal_gap_vanishes_on_spheres_and_is_large_at_a_boxs_edges():
+    # an icosphere's interpolated normals are the sphere's own: the gap is the Loop surface's distance
+    # from a sphere, which halves with each subdivision (measured 0.94, 0.34, 0.15 deg)
+    gaps = [gm.shading_normal_gap(*map(np.asarray, (m.vertices, m.faces)), n_samples=5000)["mean_deg"]
+            for m in (trimesh.creation.icosphere(subdivisions=s) for s in (1, 2, 3))]
+    assert gaps[0] > gaps[1] > gaps[2] and gaps[2] < 0.3
+    box = trimesh.creation.box()
+    gap = gm.shading_normal_gap(np.asarray(box.vertices), np.asarray(box.faces), n_samples=5000)
+    assert gap["mean_deg"] > 5.0 and gap["triangles"] == 12  # shading normals bent round a cube's corners
+    region = np.zeros(12, bool)
+    region[:2] = True
+    assert gm.shading_normal_gap(np.asarray(box.vertices), np.asarray(box.faces), region, n_samples=500)["triangles"] == 2
+    with pytest.raises(ImavatarError, match="no triangle with an area"):
+        gm.shading_normal_gap(np.asarray(box.vertices), np.asarray(box.faces), np.zeros(12, bool))
