@@ -125,8 +125,8 @@ def shading_normal_gap(verts: np.ndarray, faces: np.ndarray, region: np.ndarray 
     rasteriser shades and writes into a normal map) are from the normals of a smooth surface through
     it, the mesh Loop-smoothed `levels` times: verts [V, 3], faces [F, 3], region [F] bool (triangles
     sampled; default all) -> {'mean_deg', 'median_deg', 'triangles'} at n_samples area-uniform points
-    (each compared with the smoothed mesh's normal at its closest point). No smooth surface, an sdf's
-    level set included, scores much below this against such normal maps."""
+    (each compared with the smoothed mesh's normal at its closest point). A smooth surface, an sdf's
+    level set among them, is scored against such normal maps with about this error built in."""
     import torch
 
     from ..fields.template_sdf import loop_smoothed

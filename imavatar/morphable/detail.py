@@ -54,8 +54,9 @@ class DetailLayers:
         unknown = [k for k in layers if k not in HEIGHT_LAYERS]
         if unknown:
             raise ImavatarError(f"detail layers: unknown {unknown}, expected some of {list(HEIGHT_LAYERS)}")
-        height = np.zeros(len(self.normals))
-        for k in layers:
+        layers = list(layers)
+        height = getattr(self, layers[0]) if layers else np.zeros(len(self.normals))
+        for k in layers[1:]:  # summed in HEIGHT_LAYERS' order: all of them give the offsets bit for bit
             height = height + getattr(self, k)
         return height[:, None] * self.normals
 
