@@ -10,8 +10,8 @@ extrapolation test split, with no training at all:
     with none of its layers (the dense base head), only the identity layer, only relief and hair, all;
   - the gap between the ground truth's own normals and any smooth surface's: the renderer shades and
     writes the normals of the posed mesh interpolated over each triangle (data/gt_render.py), which no
-    smooth surface has; the angle to the normals of the mesh's Loop-smoothed surface (2 levels, nearest
-    vertex) over the face's triangles (those of the vertices the identity layer moves), mean and median.
+    smooth surface has; the angle to the normals of the mesh's Loop-smoothed surface (2 levels, at the
+    closest point; eval/geometry_metrics.py: shading_normal_gap) over the face's triangles (those of the vertices the identity layer moves), mean and median.
 The normal target of the geometry issue (0.7x the floor) is printed beside: the layers whose ceiling
 lies above it are the ones an avatar that learned only them would still miss it with.
 """

@@ -12,6 +12,7 @@ import trimesh
 from scipy.spatial import cKDTree
 
 from ..errors import ImavatarError
+from ..mesh_utils import closest_on_triangles, vertex_normals
 from . import _inputs
 
 DEFAULT_SAMPLES = 100_000
@@ -100,22 +101,13 @@ def smooth_normals_at(verts: np.ndarray, faces: np.ndarray, points: np.ndarray) 
     """The mesh's interpolated vertex normals at its closest points to `points` [N, 3] (searched over the
     triangles around each point's nearest vertex, exact on a mesh finer than the points' distance to it):
     verts [V, 3], faces [F, 3] -> unit normals [N, 3]."""
-    from ..mesh_utils import vertex_normals
-
-    mesh = trimesh.Trimesh(verts, faces, process=False)
     _, nearest = cKDTree(verts).query(points, workers=-1)
-    ring = mesh.vertex_faces[nearest]  # [N, K] padded with -1
-    n, k = ring.shape
-    pair_point, pair_face = np.repeat(np.arange(n), k), ring.reshape(-1)
-    valid = pair_face >= 0
-    pair_point, pair_face = pair_point[valid], pair_face[valid]
-    tri = verts[faces[pair_face]]  # [P, 3, 3]
-    closest = trimesh.triangles.closest_point(tri, points[pair_point])
-    dist = np.linalg.norm(closest - points[pair_point], axis=1)
-    order = np.lexsort((dist, pair_point))  # by point, then distance: the first of each point is its closest
-    first = order[np.r_[True, pair_point[order][1:] != pair_point[order][:-1]]]
-    bary = trimesh.triangles.points_to_barycentric(tri[first], closest[first])
-    normals = np.einsum("nk,nkd->nd", bary, vertex_normals(verts, faces)[faces[pair_face[first]]])
+    ring = trimesh.Trimesh(verts, faces, process=False).vertex_faces[nearest]  # [N, K] padded with -1
+    candidates = faces[np.maximum(ring, 0)]  # [N, K, 3]
+    dist2, bary = closest_on_triangles(points, verts[candidates])  # [N, K], [N, K, 3]
+    best = np.where(ring >= 0, dist2, np.inf).argmin(1)
+    rows = np.arange(len(points))
+    normals = np.einsum("nk,nkd->nd", bary[rows, best], vertex_normals(verts, faces)[candidates[rows, best]])
     return normals / np.linalg.norm(normals, axis=1, keepdims=True).clip(min=1e-12)
 
 
@@ -130,7 +122,6 @@ def shading_normal_gap(verts: np.ndarray, faces: np.ndarray, region: np.ndarray 
     import torch
 
     from ..fields.template_sdf import loop_smoothed
-    from ..mesh_utils import vertex_normals
 
     v, f = np.asarray(verts, np.float64), np.asarray(faces, np.int64)
     region = np.ones(len(f), bool) if region is None else np.asarray(region, bool)

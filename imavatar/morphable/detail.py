@@ -114,7 +114,6 @@ class DetailedHead(nn.Module):
         self.base = MorphableHead(dense, scale)
         self.register_buffer("faces", self.base.faces)  # [F, 3]
         self.register_buffer("colors", torch.tensor(self.layers.colors))  # [V, 3]
-        self.scale = float(scale)
         self.register_buffer("offsets", torch.tensor(self.layers.offsets, dtype=torch.float32) * scale)  # [V, 3]
 
     def with_layers(self, layers) -> "DetailedHead":
@@ -124,7 +123,7 @@ class DetailedHead(nn.Module):
 
         head = copy.deepcopy(self)
         head.offsets = torch.tensor(self.layers.offsets_of(layers), dtype=self.offsets.dtype,
-                                    device=self.offsets.device) * self.scale
+                                    device=self.offsets.device) * self.base.scale
         return head
 
     @property
