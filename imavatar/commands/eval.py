@@ -3,7 +3,16 @@ from __future__ import annotations
 
 from ._options import add_trust_option
 
-HELP = "evaluate a checkpoint (or the head itself) on a dataset split (L1/PSNR/SSIM/LPIPS, normals, keypoints, chamfer)"
+HELP = ("evaluate a checkpoint (or the head itself) on a dataset split (L1/PSNR/SSIM/LPIPS, silhouette IoU, normals, "
+        "keypoints, chamfer, per semantic class)")
+
+# the figures the report puts beside the floor: (label, keys into the metrics dict, comparison); scores where more
+# is better compare by their difference ("-"), errors, which scale, by their ratio ("/")
+FIGURES = (("face PSNR (dB)", ("face", "psnr"), "-"), ("face SSIM", ("face", "ssim"), "-"),
+           ("mask PSNR (dB)", ("mask", "psnr"), "-"), ("mask SSIM", ("mask", "ssim"), "-"),
+           ("silhouette IoU", ("silhouette_iou",), "-"), ("normal error (deg)", ("normal_error_deg",), "/"),
+           ("chamfer", ("chamfer",), "/"))
+VERSUS_NOTE = "vs floor: difference for PSNR, SSIM and IoU (+: above the floor), ratio for errors (below x1: smaller)"
 
 
 def add_arguments(parser) -> None:
@@ -25,6 +34,10 @@ def add_arguments(parser) -> None:
     parser.add_argument("--ceiling-layers", action="store_true",
                         help="with --ceiling: also the ceiling of each of the subject's layers alone (identity; "
                              "relief and hair; none: the base head), what learning each would be worth")
+    parser.add_argument("--floor", action="store_true",
+                        help="also score the template-only floor on the same frames (the head the checkpoint was "
+                             "trained from, posed with the data's parameters): stored under \"floor\" and reported "
+                             "beside each figure")
     parser.add_argument("--device", default="auto")
     add_trust_option(parser)
     parser.add_argument("--quiet", action="store_true")
@@ -34,14 +47,61 @@ def metrics_markdown(metrics: dict, title: str) -> str:
     from imavatar.eval.report import binned_table, markdown_table
 
     rows = [{"region": r, **{k: metrics[r][k] for k in ("l1", "psnr", "ssim", "lpips")}} for r in ("face", "mask")]
-    text = [f"# {title}", "", markdown_table(rows), "",
-            markdown_table([{k: metrics[k] for k in ("normal_error_deg", "keypoint_error_px", "chamfer", "frames")}]), ""]
+    scalars = ("normal_error_deg", "keypoint_error_px", "silhouette_iou", "chamfer", "frames")
+    text = [f"# {title}", "", markdown_table(rows), "", markdown_table([{k: metrics.get(k) for k in scalars}]), ""]
     if metrics.get("keypoint_note"):
         text += [f"Note: {metrics['keypoint_note']}.", ""]
+    if metrics.get("classes"):
+        per_class = [{"class": name, **c} for name, c in metrics["classes"].items()]
+        text += ["## by semantic class (the GT pixels of each class)", "",
+                 markdown_table(per_class, ["class", "frames", "psnr", "normal_error_deg"]), ""]
+    if metrics.get("floor"):
+        text += ["## beside the template-only floor (the head posed with the data's parameters)", "",
+                 markdown_table(figure_rows(metrics, metrics["floor"])), "", f"{VERSUS_NOTE}.", ""]
     text += detail_markdown(metrics)
     for name, bins in metrics["bins"].items():
         text += [f"## by {name}", "", binned_table(bins, name, ["face_psnr", "normal_error_deg", "keypoint_error_px"]), ""]
     return "\n".join(text)
+
+
+def figures(metrics: dict) -> list[tuple[str, tuple, str]]:
+    """FIGURES and, per semantic class some frame shows, its PSNR and normal error."""
+    per_class = [figure for name, c in (metrics.get("classes") or {}).items() if c["frames"]
+                 for figure in ((f"{name} PSNR (dB)", ("classes", name, "psnr"), "-"),
+                                (f"{name} normal error (deg)", ("classes", name, "normal_error_deg"), "/"))]
+    return [*FIGURES, *per_class]
+
+
+def lookup(metrics: dict, keys: tuple):
+    """metrics[k0][k1]...; None where a level is missing."""
+    for key in keys:
+        metrics = metrics.get(key) if isinstance(metrics, dict) else None
+    return metrics
+
+
+def versus(value, floor, how: str) -> str | None:
+    """A figure against the floor's: the difference ("-", e.g. '+2.81') or the ratio ("/", e.g. 'x0.79');
+    None where either is missing or the comparison is undefined (inf - inf, a zero floor)."""
+    import math
+
+    from imavatar.eval.report import format_value
+
+    if value is None or floor is None or (how == "/" and floor == 0):
+        return None
+    v = value / floor if how == "/" else value - floor
+    if math.isnan(v):
+        return None
+    return f"x{format_value(v, 3)}" if how == "/" else f"{'-' if v < 0 else '+'}{format_value(abs(v), 3)}"
+
+
+def figure_rows(metrics: dict, floor: dict) -> list[dict]:
+    """{metric, avatar, floor, vs floor} per figure that the avatar's or the floor's metrics have."""
+    rows = []
+    for label, keys, how in figures(metrics):
+        value, base = lookup(metrics, keys), lookup(floor, keys)
+        if value is not None or base is not None:
+            rows.append({"metric": label, "avatar": value, "floor": base, "vs floor": versus(value, base, how)})
+    return rows
 
 
 def detail_markdown(metrics: dict) -> list[str]:
@@ -85,6 +145,7 @@ def run(args) -> int:
     from imavatar.eval.ceiling import layer_ceilings, with_subject_surface
     from imavatar.eval.detail_fit import detail_fit, detailed_subject
     from imavatar.eval.evaluate import evaluate
+    from imavatar.eval.template import evaluate_template
     from imavatar.train.model_io import load_trained_avatar, resolve_device
 
     if args.ceiling_layers and not args.ceiling:
@@ -92,6 +153,9 @@ def run(args) -> int:
     if is_head(args.checkpoint):
         if args.ceiling:
             raise ImavatarError(f"--ceiling: {args.checkpoint} is a head; the ceiling is of a trained checkpoint's grids")
+        if args.floor:
+            raise ImavatarError(f"--floor: {args.checkpoint} is a head, the floor itself; pass a checkpoint to score "
+                                f"beside it")
         return report(args, evaluate_head(args))
 
     trained = load_trained_avatar(args.checkpoint, trust=args.trust_checkpoint, device=resolve_device(args.device))
@@ -117,6 +181,9 @@ def run(args) -> int:
     if args.ceiling_layers:
         partial = layer_ceilings(trained, subject, ("identity", "relief+hair", "none"))
         metrics["ceiling_layers"] = {name: headline(scores(avatar)) for name, avatar in partial.items()}
+    if args.floor:  # the head the checkpoint records, at the avatar's resolution on the avatar's frames
+        metrics["floor"] = evaluate_template(trained.avatar.head.spec, args.data, args.split, res,
+                                             max_frames=args.max_frames, progress=not args.quiet)
     return report(args, metrics)
 
 
@@ -124,7 +191,7 @@ def report(args, metrics: dict) -> int:
     """Write the metrics JSON and markdown, print the headline numbers."""
     from pathlib import Path
 
-    from imavatar.eval.report import format_value, write_markdown, write_metrics_json
+    from imavatar.eval.report import format_value, text_table, write_markdown, write_metrics_json
 
     out = Path(args.out)
     write_metrics_json(out, metrics)
@@ -135,6 +202,19 @@ def report(args, metrics: dict) -> int:
           f"{format_value(metrics['keypoint_error_px'])} px -> {out}")
     if metrics.get("keypoint_note"):
         print(f"note: {metrics['keypoint_note']}")
+    if metrics.get("floor"):  # one table of every figure replaces the lines below
+        print("beside the template-only floor (the head posed with the data's parameters):")
+        print(text_table(figure_rows(metrics, metrics["floor"])), end="")
+        print(VERSUS_NOTE)
+    else:
+        m = metrics["mask"]
+        print(f"mask PSNR {format_value(m['psnr'])} dB, SSIM {format_value(m['ssim'])}, silhouette IoU "
+              f"{format_value(metrics['silhouette_iou'])}, chamfer {format_value(metrics['chamfer'])}")
+        shown = {name: c for name, c in metrics["classes"].items() if c["frames"]}
+        if shown:
+            print("by class: " + "; ".join(f"{name} PSNR {format_value(c['psnr'])} dB, normal error "
+                                           f"{format_value(c['normal_error_deg'])} deg ({c['frames']} frames)"
+                                           for name, c in shown.items()))
     fit = metrics.get("detail_fit")
     if fit:
         start = fit.get("template_start", {}).get("identity")

@@ -108,3 +108,15 @@ def gl_projection(K: np.ndarray, H: int, W: int, near: float, far: float) -> np.
     P[2, 3] = -2.0 * far * near / (far - near)
     P[3, 2] = -1.0
     return P
+
+
+def frustum_radius(world_mats: Tensor, K: Tensor, H: int, W: int, center=(0.0, 0.0, 0.0)) -> float:
+    """How far from `center` the cameras see: the largest distance from it to a ray through an image
+    corner, at the ray's closest approach. world_mats: [B, 3, 4], K: [3, 3] pixels of an H x W image.
+    A sphere of this radius holds all a frame shows around the head (shoulders, long hair)."""
+    corners = torch.tensor([[0.0, 0.0], [W, 0.0], [0.0, H], [W, H]], dtype=world_mats.dtype)
+    B = world_mats.shape[0]
+    o, d = pixel_rays(corners[None].expand(B, -1, -1), world_mats, K[None].to(world_mats).expand(B, -1, -1))
+    q = torch.tensor(center, dtype=o.dtype) - o  # [B, 4, 3]
+    along = (q * d).sum(-1, keepdim=True)
+    return float((q - along * d).norm(dim=-1).max())

@@ -14,12 +14,13 @@ from torch.utils.data import Dataset
 
 from ..errors import ImavatarError
 from . import images as io
+from . import semantics as sem
 from .camera import intrinsics_matrix
 from .format import EXTRA_FOLDERS, Sequence
 from .splits import Split, split_from_sequences
 
 CACHE_BUDGET_GB = 2.0  # "auto" caching keeps at most this much decoded frame data in memory
-EXTRA_BYTES = {"normal": 3, "depth": 4}  # per pixel, as cached
+EXTRA_BYTES = {"normal": 3, "depth": 4, sem.FOLDER: 1}  # per pixel, as cached
 
 
 def _size(resolution) -> tuple[int, int] | None:
@@ -38,12 +39,13 @@ class FrameDataset(Dataset):
 
     def __init__(self, split: Split | Sequence | list[Sequence], resolution: int | tuple[int, int] | None = None,
                  cache: bool | str = "auto", white_background: bool = True, load_extras: bool = True,
-                 progress: bool = True, cache_budget_gb: float = CACHE_BUDGET_GB):
+                 progress: bool = True, cache_budget_gb: float = CACHE_BUDGET_GB, load_semantic: bool = True):
         """resolution: S or (H, W) of the returned images (None: each sequence's own).
         cache: True (decode every frame once, keep uint8), False (decode on access) or
         "auto" (cache when `cache_bytes()` <= cache_budget_gb).
         white_background: paint pixels outside the mask white, as the authors' loader does.
-        load_extras: also return normal/ and depth/ ground truth where the folders exist."""
+        load_extras: also return normal/ and depth/ ground truth where the folders exist.
+        load_semantic: also return the semantic/ classes where the folder exists (training priors by class)."""
         if isinstance(split, Sequence):
             split = split_from_sequences([split])
         elif isinstance(split, list):
@@ -53,7 +55,9 @@ class FrameDataset(Dataset):
         self.split = split
         self.size = _size(resolution)
         self.white_background = white_background
-        self.extras = [[d for d in EXTRA_FOLDERS if load_extras and seq.has_folder(d)] for seq in split.sequences]
+        self.extras = [[d for d in EXTRA_FOLDERS if load_extras and seq.has_folder(d)]
+                       + ([sem.FOLDER] if load_semantic and seq.has_folder(sem.FOLDER) else [])
+                       for seq in split.sequences]
         self._cache: dict[tuple[int, int], dict] | None = None
         if cache == "auto":
             cache = self.cache_bytes() <= cache_budget_gb * 2 ** 30
@@ -98,8 +102,12 @@ class FrameDataset(Dataset):
         size = self.output_size(s)
         out = {"rgb": io.resize_rgb(rgb, size), "mask": io.resize_mask(mask, size)}
         for folder in self.extras[s]:
-            path = seq.extra_path(f, folder, EXTRA_FOLDERS[folder])
-            arr = io.read_normal(path, where) if folder == "normal" else io.read_depth(path, where)
+            if folder == sem.FOLDER:
+                path = seq.extra_path(f, folder, sem.SUFFIX)
+                arr = sem.read_semantic(path, where)
+            else:
+                path = seq.extra_path(f, folder, EXTRA_FOLDERS[folder])
+                arr = io.read_normal(path, where) if folder == "normal" else io.read_depth(path, where)
             if arr.shape[:2] != rgb.shape[:2]:
                 raise ImavatarError(f"{where}: {folder} file {path} is {arr.shape[1]}x{arr.shape[0]} but the image "
                                     f"is {rgb.shape[1]}x{rgb.shape[0]}")
@@ -111,7 +119,7 @@ class FrameDataset(Dataset):
         this resolution), world_mat [3, 4], expression [50], pose [15], keypoints [68|70, 2] in [-1, 1],
         bbox [4] (x0, y0, x1, y1 in pixels), index, image_number, sequence (name);
         where present normal [H, W, 3] (camera frame, 0 on background), normal_mask [H, W],
-        depth [H, W] (0 on background)."""
+        depth [H, W] (0 on background), semantic [H, W] uint8 (classes of data/semantics.py)."""
         if not 0 <= idx < len(self):
             raise IndexError(idx)
         s, f = self.split.items[idx]
@@ -145,4 +153,6 @@ class FrameDataset(Dataset):
             item["normal"], item["normal_mask"] = torch.from_numpy(n), torch.from_numpy(valid)
         if "depth" in arrays:
             item["depth"] = torch.from_numpy(np.array(arrays["depth"], dtype=np.float32))
+        if sem.FOLDER in arrays:
+            item["semantic"] = torch.from_numpy(np.array(arrays[sem.FOLDER], dtype=np.uint8))
         return item

@@ -4,6 +4,7 @@
     <sequence>/image/<k>.png       RGB
     <sequence>/mask/<k>.png        8-bit, foreground > 127
     <sequence>/normal/, depth/, mesh/   optional ground truth of synthetic data
+    <sequence>/semantic/<k>.png    optional per-pixel classes (face-parser ids, semantics.py)
 
 Per frame: file_path ("./image/k", no extension), world_mat [3, 4] (world -> camera),
 expression [50], pose [15], bbox [4] (x0, y0, x1, y1 in [-1, 1]), flame_keypoints
@@ -297,7 +298,9 @@ def check_files(seq: Sequence, full: bool = False, progress: bool = False) -> tu
     """Check every frame's image, mask and (when their folder exists) extras; -> (H, W)."""
     from tqdm import tqdm
 
-    extras = [(d, s) for d, s in EXTRA_FOLDERS.items() if seq.has_folder(d)]
+    from . import semantics as sem
+
+    extras = [(d, s) for d, s in {**EXTRA_FOLDERS, sem.FOLDER: sem.SUFFIX}.items() if seq.has_folder(d)]
     size = None
     for i in tqdm(range(len(seq)), desc=f"checking {seq.name}", disable=not progress, leave=False):
         where = seq.where(i)
@@ -325,6 +328,10 @@ def check_files(seq: Sequence, full: bool = False, progress: bool = False) -> tu
 
 
 def _extra_size(path: Path, folder: str, where: str, full: bool) -> tuple[int, int]:
+    from . import semantics as sem
+
+    if folder == sem.FOLDER:
+        return sem.read_semantic(path, where).shape if full else io.image_size(path, where, "semantic map")
     if folder == "depth":
         if full:
             return io.read_depth(path, where).shape

@@ -70,7 +70,7 @@ class MeshRasterizer:
         self.near, self.far = near, far
         self.ctx = egl_context("renderer")
         self.prog = load_program(self.ctx, "gt_mesh")
-        lights = lights or Lights()
+        self.lights = lights = lights or Lights()
         self._set_lights(lights)
         sH, sW = self.H * self.s, self.W * self.s
         self.color_tex = self.ctx.texture((sW, sH), 4, dtype="f4")
@@ -90,6 +90,7 @@ class MeshRasterizer:
         self._quad = self.ctx.vertex_array(self.resolve_prog, [(self._quad_vbo, "2f", "in_xy")])
         self._vbo = self._ibo = self._vao = None
         self._shape = None
+        self._flat_fbo = None  # output-size targets of render_flat, made on first use
 
     def _set_lights(self, lights: Lights) -> None:
         d = np.asarray(lights.directions, dtype=np.float64)
@@ -117,11 +118,8 @@ class MeshRasterizer:
                                           index_buffer=self._ibo, index_element_size=4)
         self._shape = key
 
-    def render(self, vertices: np.ndarray, faces: np.ndarray, colors: np.ndarray, world_mat: np.ndarray,
-               K: np.ndarray, resolve_on_gpu: bool = True) -> RenderOutput:
-        """vertices [V, 3] world, faces [F, 3], colors [V, 3] in [0, 1], world_mat [3, 4],
-        K [3, 3] in pixels of the output size. resolve_on_gpu=False reads every sample back
-        and resolves with `resolve_reference` (slow; the oracle)."""
+    def _upload(self, vertices: np.ndarray, faces: np.ndarray, colors: np.ndarray, world_mat: np.ndarray,
+                K: np.ndarray) -> None:
         vertices = np.asarray(vertices, dtype=np.float64)
         faces = np.asarray(faces, dtype=np.int64)
         R, t = np.asarray(world_mat, np.float64)[:3, :3], np.asarray(world_mat, np.float64)[:3, 3]
@@ -133,6 +131,12 @@ class MeshRasterizer:
         P = gl_projection(np.asarray(K, np.float64), self.H, self.W, self.near, self.far)
         self.prog["proj"].write(P.T.astype(np.float32).tobytes())  # GL matrices are column-major
 
+    def render(self, vertices: np.ndarray, faces: np.ndarray, colors: np.ndarray, world_mat: np.ndarray,
+               K: np.ndarray, resolve_on_gpu: bool = True) -> RenderOutput:
+        """vertices [V, 3] world, faces [F, 3], colors [V, 3] in [0, 1], world_mat [3, 4],
+        K [3, 3] in pixels of the output size. resolve_on_gpu=False reads every sample back
+        and resolves with `resolve_reference` (slow; the oracle)."""
+        self._upload(vertices, faces, colors, world_mat, K)
         self.fbo.use()
         self.fbo.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
         self.ctx.enable(self.ctx.DEPTH_TEST)
@@ -147,6 +151,29 @@ class MeshRasterizer:
         self._quad.render()
         color = self._read(self.out_color)  # [H, W, 4]
         return _output(color[..., :3], color[..., 3], self._read(self.out_geom))
+
+    def render_flat(self, vertices: np.ndarray, faces: np.ndarray, colors: np.ndarray, world_mat: np.ndarray,
+                    K: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The colours themselves, unlit and one sample per pixel centre (labels, ids): -> colour [H, W, 3]
+        float32 and coverage [H, W] bool. Arguments as for render()."""
+        if self._flat_fbo is None:
+            self._flat_color = self.ctx.texture((self.W, self.H), 4, dtype="f4")
+            self._flat_geom = self.ctx.texture((self.W, self.H), 4, dtype="f4")
+            self._flat_depth = self.ctx.depth_renderbuffer((self.W, self.H))
+            self._flat_fbo = self.ctx.framebuffer(color_attachments=[self._flat_color, self._flat_geom],
+                                                  depth_attachment=self._flat_depth)
+        self._upload(vertices, faces, colors, world_mat, K)
+        self._set_lights(Lights(directions=np.array([[0.0, 0.0, 1.0]]), powers=np.zeros(1), ambient=1.0))
+        try:
+            self._flat_fbo.use()
+            self._flat_fbo.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
+            self.ctx.enable(self.ctx.DEPTH_TEST)
+            self.ctx.disable(self.ctx.CULL_FACE)
+            self._vao.render()
+            color = self._read(self._flat_color)
+        finally:
+            self._set_lights(self.lights)
+        return color[..., :3].copy(), color[..., 3] > 0.5
 
     def _read(self, tex) -> np.ndarray:
         sW, sH = tex.size

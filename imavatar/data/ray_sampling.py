@@ -23,7 +23,7 @@ class RayBatch:
     mask: Tensor  # [N] bool
     origins: Tensor  # [N, 3] world
     directions: Tensor  # [N, 3] unit, world
-    extras: dict = field(default_factory=dict)  # "normal" [N, 3], "normal_mask" [N], "depth" [N] when present
+    extras: dict = field(default_factory=dict)  # "normal" [N, 3], "normal_mask" [N], "depth" [N], "semantic" [N] when present
 
     def __len__(self) -> int:
         return int(self.pixel_index.shape[0])
@@ -68,7 +68,7 @@ def gather_rays(item: dict, pixel_index: Tensor) -> RayBatch:
     uv = torch.stack([u, v], -1)
     origins, dirs = pixel_rays(uv[None], item["world_mat"][None].float(), item["K"][None].float())
     extras = {}
-    for key in ("normal", "normal_mask", "depth"):
+    for key in ("normal", "normal_mask", "depth", "semantic"):
         if key in item:
             t = item[key]
             extras[key] = t.reshape(H * W, *t.shape[2:])[pixel_index]

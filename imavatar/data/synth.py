@@ -3,15 +3,17 @@
     <out>/train/  speech-like sequence (mild expressions, small jaw and neck motion)
     <out>/test/   stronger expressions, jaw and neck beyond the training range, + mesh/<k>.ply
 
-Each is a sequence in the authors' format (format.py) with GT normal/<k>.png and
-depth/<k>.npy, and per frame the extra keys expression_norm, jaw_magnitude and
+Each is a sequence in the authors' format (format.py) with GT normal/<k>.png,
+depth/<k>.npy and the true semantic classes semantic/<k>.png (semantics.py), and per frame the extra keys expression_norm, jaw_magnitude and
 neck_magnitude. The same seed gives the same bytes on the same machine.
 
 With detail "full" the rendered subject is the head plus identity, skin relief and hair
 (morphable/detail.py), and every GT (images, normals, depth, meshes, keypoints) is of that
 subject; the sequences still name the base head as their subject, as a tracker's output
 would, so training starts from a template that lacks the detail. Detail "none" renders the
-head itself, exactly as before detail existed.
+head itself, exactly as before detail existed. Detail "volume" adds what no template has
+(morphable/volume.py): hair centimetres thick (a bob, a bun or hair to the shoulders), sometimes a
+beard, and a torso with a collar; it is framed wider (VOLUME_FILL) so the shoulders are in the frame.
 """
 from __future__ import annotations
 
@@ -25,6 +27,8 @@ import torch
 from ..errors import ImavatarError, check_choices, choice
 from ..morphable.detail import DETAIL_LEVELS, DetailedHead, subject_seed
 from ..morphable.head import MorphableHead
+from ..morphable.volume import VolumeSubject, subject_labels
+from . import semantics as sem
 from ..morphable.spec import HeadSpec
 from . import images as io
 from .camera import DEFAULT_DISTANCE, default_world_mat, intrinsics_matrix, pixels_to_keypoints, project
@@ -34,6 +38,8 @@ from .gt_render import MeshRasterizer
 from .trajectory import MotionConfig, extrapolation_trajectory, magnitudes, train_trajectory
 
 MARKER = "synthetic"  # top-level json key that marks a folder written by this generator
+SYNTH_DETAIL = DETAIL_LEVELS + ("volume",)
+VOLUME_FILL = 0.75  # a volume subject's frame is the head's at fill x this: shoulders and hair fit
 
 
 @dataclass
@@ -54,9 +60,10 @@ class SynthConfig:
     """bbox = keypoint box grown by this fraction per side"""
     chunk: int = 32
     """frames posed per batch"""
-    detail: str = choice("none", DETAIL_LEVELS)
+    detail: str = choice("none", SYNTH_DETAIL)
     """full: the subject has identity, skin relief and hair the head lacks (the data still names the head as
-    its subject); none: render the head itself (the commands' default is full)"""
+    its subject); volume: full plus thick hair, sometimes a beard, and a torso with a collar, framed wider;
+    none: render the head itself (the commands' default is full)"""
     motion: MotionConfig = field(default_factory=MotionConfig)
     """the trajectories' ranges"""
 
@@ -84,7 +91,18 @@ def _write_ply(path: Path, vertices: np.ndarray, faces: np.ndarray) -> None:
     path.write_bytes(mesh.export(file_type="ply", encoding="binary"))
 
 
-def render_sequence(seq_dir: Path, head: MorphableHead | DetailedHead, expression: np.ndarray, pose: np.ndarray,
+def labelled_faces(faces: np.ndarray, labels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """A face-wise label mesh: faces [F, 3] and vertex labels [V] -> the faces (their corners repeat per
+    face, [F, 3] of vertex ids) and one colour per corner [3F, 3] holding the face's class / 255 in red,
+    so a label never blends across a face (a face takes the class most of its corners have)."""
+    corner = labels[faces]  # [F, 3]
+    face_label = np.where(corner[:, 1] == corner[:, 2], corner[:, 1], corner[:, 0])
+    colors = np.zeros((faces.size, 3), np.float32)
+    colors[:, 0] = np.repeat(face_label, 3) / 255.0
+    return faces, colors
+
+
+def render_sequence(seq_dir: Path, head, expression: np.ndarray, pose: np.ndarray,
                     intrinsics: np.ndarray, rasterizer: MeshRasterizer, cfg: SynthConfig, meta: dict,
                     write_meshes: bool, progress: bool = True) -> Sequence:
     """Pose, render and write every frame of one sequence; -> the written Sequence."""
@@ -95,6 +113,7 @@ def render_sequence(seq_dir: Path, head: MorphableHead | DetailedHead, expressio
     K = intrinsics_matrix(torch.from_numpy(intrinsics), S)
     faces = head.faces.numpy()
     colors = head.colors.numpy()
+    label_faces, label_colors = labelled_faces(faces, subject_labels(head))  # the true classes
     mags = magnitudes(expression, pose)
     frames: list[Frame] = []
     bar = tqdm(total=n, desc=f"rendering {seq_dir.name}", disable=not progress, leave=False)
@@ -113,6 +132,11 @@ def render_sequence(seq_dir: Path, head: MorphableHead | DetailedHead, expressio
             io.write_png(seq_dir / "image" / f"{k}.png", io.to_uint8(r.rgb))
             io.write_png(seq_dir / "mask" / f"{k}.png", r.mask.astype(np.uint8) * 255)
             io.write_png(seq_dir / "normal" / f"{k}.png", io.encode_normals(r.normal, r.mask))
+            label, covered = rasterizer.render_flat(verts[b][label_faces.ravel()],
+                                                    np.arange(label_faces.size).reshape(-1, 3), label_colors,
+                                                    world_mat.numpy(), K.numpy())
+            classes = np.where(r.mask & covered, np.rint(label[..., 0] * 255), sem.BACKGROUND).astype(np.uint8)
+            sem.write_semantic(seq_dir / sem.FOLDER / f"{k}.png", classes)
             (seq_dir / "depth").mkdir(exist_ok=True)
             np.save(seq_dir / "depth" / f"{k}.npy", r.depth)
             if write_meshes:
@@ -147,12 +171,16 @@ def generate(out_dir: str | Path, spec: HeadSpec, cfg: SynthConfig | None = None
     head = MorphableHead(spec).float()
     with torch.no_grad():
         rest = head(*head.zeros(1)).vertices[0].numpy()
-    intrinsics = synthetic_intrinsics(rest, cfg.fill)  # framed on the base head: full and none share cameras
+    # framed on the base head: full and none share cameras
+    intrinsics = synthetic_intrinsics(rest, cfg.fill * (VOLUME_FILL if cfg.detail == "volume" else 1.0))
     subject, detail_meta = head, {}
-    if cfg.detail == "full":
+    if cfg.detail in ("full", "volume"):
         seed = subject_seed(spec.name)
-        subject = DetailedHead(spec, seed=seed).float()
-        detail_meta = {"detail": {"level": "full", "seed": seed}}
+        subject = (DetailedHead(spec, seed=seed) if cfg.detail == "full" else VolumeSubject(spec, seed=seed)).float()
+        detail_meta = {"detail": {"level": cfg.detail, "seed": seed}}
+        if cfg.detail == "volume":
+            detail_meta["detail"]["hair_style"] = subject.params.style
+            detail_meta["detail"]["beard_mm"] = round(subject.params.beard * 1000, 1)
     motions = {
         "train": train_trajectory(cfg.train_frames, np.random.default_rng([cfg.seed, 0]), cfg.motion),
         "test": extrapolation_trajectory(cfg.test_frames, np.random.default_rng([cfg.seed, 1]), cfg.motion),

@@ -3,10 +3,14 @@
 Metrics follow the paper (Sec. 4.3): image similarity on the face interior (convex hull of
 the 68 GT keypoints) and on the whole GT mask, the angular error of deformed-space normals
 against GT normal maps, the keypoint error of the avatar's own geometry (the morphable
-head's canonical landmarks carried through the learned deformation, projected), and,
-where GT meshes exist, chamfer distance of the posed extracted mesh (the frame's own level set
-for avatars whose geometry is extracted per condition). Avatars without a correspondence to the
+head's canonical landmarks carried through the learned deformation, projected), the
+silhouette IoU of the model's mask against the GT mask, and, where GT meshes exist, chamfer
+distance of the posed extracted mesh (the frame's own level set for avatars whose geometry is
+extracted per condition). Avatars without a correspondence to the
 template's landmarks (a `keypoint_note` saying why) get no keypoint error.
+Where the data has semantic maps (data/semantics.py), PSNR and normal error are also measured per
+class (skin, hair, ...): the template has no hair or clothing, so the classes say where an avatar
+gains on it and where it does not.
 Any model that gives a FramePrediction per frame is scored by the same code (template.py:
 the morphable head itself, the floor an avatar must beat).
 """
@@ -22,6 +26,7 @@ import trimesh
 from PIL import Image
 from tqdm import tqdm
 
+from ..data import semantics as sem
 from ..data.camera import keypoints_to_pixels, project
 from ..data.dataset import FrameDataset
 from ..data.locate import open_split
@@ -31,9 +36,10 @@ from ..methods import make_renderer
 from . import image_metrics as im
 from .binning import bin_metrics, frame_scalars, mean_metrics
 from .geometry_metrics import compare_meshes, keypoint_error_px
-from .regions import face_interior_mask, normal_angular_error_deg
+from .regions import class_regions, face_interior_mask, normal_angular_error_deg, silhouette_iou
 
 IMAGE_METRICS = ("l1", "psnr", "ssim", "lpips")
+MIN_CLASS_PIXELS = 20  # a class with fewer GT pixels in a frame is left out of it: a handful of pixels is noise
 
 
 def _image_metrics(pred: np.ndarray, gt: np.ndarray, region: np.ndarray, where: str) -> dict:
@@ -100,12 +106,45 @@ def frame_metrics(pred: FramePrediction, item: dict, where: str, mesh_path: Path
                                                             context=where) if region.any() else None)
     row["keypoint_error_px"] = (None if pred.keypoints is None else
                                 keypoint_error_px(pred.keypoints, kp_px, context=where))
+    row["silhouette_iou"] = silhouette_iou(pred.mask, item["mask"].numpy(), context=where)
+    if "semantic" in item:
+        row.update(class_metrics(pred, item, where))
     if pred.mesh is not None and mesh_path is not None and mesh_path.is_file():
         gt_mesh = trimesh.load(mesh_path, process=False)
         verts, faces = pred.mesh()
         geo = compare_meshes(verts, faces, gt_mesh.vertices, gt_mesh.faces, n_samples=20000, context=where)
         row["chamfer"], row["normal_consistency"] = geo["chamfer"], geo["normal_consistency"]
     return row
+
+
+def class_metrics(pred: FramePrediction, item: dict, where: str) -> dict:
+    """Per foreground class with at least MIN_CLASS_PIXELS GT pixels in the frame: class_<name>_pixels,
+    class_<name>_psnr over those pixels and, with GT normals, class_<name>_normal_error_deg where the model
+    has a surface too. item["semantic"]: [H, W] classes of data/semantics.py."""
+    gt = item["image"].numpy()  # [H, W, 3]
+    regions = class_regions(item["semantic"].numpy(), item["mask"].numpy(), MIN_CLASS_PIXELS, context=where)
+    row = {}
+    for name, region in regions.items():  # region: [H, W] bool
+        row[f"class_{name}_pixels"] = int(region.sum())
+        row[f"class_{name}_psnr"] = im.psnr(pred.rgb, gt, region, context=where)
+        if "normal" in item:
+            both = region & item["normal_mask"].numpy() & pred.mask
+            row[f"class_{name}_normal_error_deg"] = (normal_angular_error_deg(
+                pred.normal, item["normal"].numpy(), both, context=where) if both.any() else None)
+    return row
+
+
+def class_summary(rows: list[dict], means: dict) -> dict:
+    """Per foreground class {psnr, normal_error_deg, frames}: means over the frames that show the class
+    (None and 0 frames where none does). rows: the per-frame metric dicts; means: their mean_metrics."""
+    return {name: {"psnr": means.get(f"class_{name}_psnr"),
+                   "normal_error_deg": means.get(f"class_{name}_normal_error_deg"),
+                   "frames": sum(1 for r in rows if f"class_{name}_pixels" in r)} for name in sem.FOREGROUND}
+
+
+def has_semantic(ds: FrameDataset) -> bool:
+    """Whether any sequence of the dataset has semantic maps (and its items a "semantic" class map)."""
+    return any(sem.FOLDER in folders for folders in ds.extras)
 
 
 def evaluate_predictions(predict: Callable[[dict], FramePrediction], sp, ds, split: str = "test",
@@ -129,7 +168,8 @@ def evaluate_predictions(predict: Callable[[dict], FramePrediction], sp, ds, spl
 def evaluate(trained, data_dir: str | Path, split: str = "test", resolution: int | None = None,
              method: str = "fast", mesh_resolution: int = 128, max_frames: int | None = None,
              image_dir: str | Path | None = None, progress: bool = True, n_bins: int = 5) -> dict:
-    """-> {face, mask, normal_error_deg, keypoint_error_px, chamfer, frames, per_frame, bins}"""
+    """-> {face, mask, normal_error_deg, keypoint_error_px, silhouette_iou, chamfer, classes, frames, per_frame,
+    bins} (see summarize)"""
     avatar = trained.avatar
     dev = avatar.device
     sp, ds = open_eval_split(data_dir, split, resolution, max_frames, progress)
@@ -171,8 +211,10 @@ def summarize(per_frame: list[dict], sp, ds, n_bins: int = 5, keypoint_note: str
         "normal_error_deg": means.get("normal_error_deg"),
         "keypoint_error_px": means.get("keypoint_error_px"),
         "keypoint_note": keypoint_note,  # why keypoint_error_px is missing, when it is
+        "silhouette_iou": means.get("silhouette_iou"),
         "chamfer": means.get("chamfer"),
         "normal_consistency": means.get("normal_consistency"),
+        "classes": class_summary(numeric, means) if has_semantic(ds) else {},  # {} where the data has no semantic maps
         "frames": len(per_frame),
         "resolution": list(ds.output_size(0)),
         "lpips_note": im.lpips_unavailable_reason(),

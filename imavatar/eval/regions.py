@@ -1,4 +1,4 @@
-"""Evaluation regions and per-pixel normal error.
+"""Evaluation regions, silhouette overlap and per-pixel normal error.
 
 The paper evaluates image metrics on the face interior: the convex hull of the 68
 facial keypoints. Keypoints are in pixels (u right, v down, pixel centres at
@@ -11,6 +11,7 @@ import numpy as np
 from scipy.spatial import ConvexHull, QhullError
 from skimage.draw import polygon
 
+from ..data import semantics as sem
 from ..errors import ImavatarError
 from . import _inputs
 
@@ -66,3 +67,47 @@ def normal_angular_error_deg(pred, gt, mask=None, *, context: str | None = None)
     # atan2(|a x b|, a . b) keeps precision for small angles, where arccos of the dot product does not
     angle = np.arctan2(np.linalg.norm(np.cross(p, g), axis=-1), (p * g).sum(-1))
     return float(np.degrees(angle).mean())
+
+
+def _bool_mask(mask, name: str, hw: tuple[int, int] | None, context: str | None) -> np.ndarray:
+    """A boolean [H, W] mask (bool or only 0/1 values), which may be empty; hw: the shape it must have."""
+    arr = _inputs.to_numpy(mask, name, context)
+    if arr.ndim != 2 or (hw is not None and arr.shape != tuple(hw)):
+        want = "[H, W]" if hw is None else str(list(hw))
+        raise ImavatarError(f"{_inputs.where(context)}{name}: expected a mask of shape {want}, got {list(arr.shape)}")
+    if arr.dtype != bool:
+        if arr.dtype.kind not in "fiu" or not np.isin(arr, (0, 1)).all():
+            raise ImavatarError(f"{_inputs.where(context)}{name}: expected a boolean mask, got {arr.dtype}")
+        arr = arr.astype(bool)
+    return arr
+
+
+def silhouette_iou(pred_mask, gt_mask, *, context: str | None = None) -> float | None:
+    """|pred & gt| / |pred | gt| of two silhouettes [H, W] bool; None when both are empty (no overlap to measure)."""
+    g = _bool_mask(gt_mask, "gt mask", None, context)
+    p = _bool_mask(pred_mask, "pred mask", g.shape, context)
+    union = int((p | g).sum())
+    return None if union == 0 else int((p & g).sum()) / union
+
+
+def class_regions(semantic, gt_mask, min_pixels: int, *, context: str | None = None) -> dict[str, np.ndarray]:
+    """The GT pixels [H, W] bool of each foreground class (data/semantics.py) that has at least min_pixels of them.
+
+    semantic: [H, W] integer classes; gt_mask: [H, W] bool. Pixels outside the GT mask are left out: the
+    image there is the white background, whatever label the face parser gave them.
+    """
+    g = _bool_mask(gt_mask, "gt mask", None, context)
+    s = _inputs.to_numpy(semantic, "semantic map", context)
+    if s.shape != g.shape or s.dtype.kind not in "iu":
+        raise ImavatarError(f"{_inputs.where(context)}semantic map: expected integer classes of shape {list(g.shape)}, "
+                            f"got shape {list(s.shape)} dtype {s.dtype}")
+    bad = s[(s < 0) | (s >= len(sem.CLASSES))]
+    if bad.size:
+        raise ImavatarError(f"{_inputs.where(context)}semantic map: class {int(bad[0])} out of range "
+                            f"0-{len(sem.CLASSES) - 1}")
+    regions = {}
+    for name in sem.FOREGROUND:
+        region = (s == sem.CLASSES.index(name)) & g
+        if int(region.sum()) >= min_pixels:
+            regions[name] = region
+    return regions

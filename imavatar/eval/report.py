@@ -1,4 +1,4 @@
-"""Metric reports: JSON that survives inf/NaN, and markdown tables.
+"""Metric reports: JSON that survives inf/NaN, markdown tables and plain-text ones for a terminal.
 
 JSON has no inf or NaN. We write +inf / -inf as the strings "inf" / "-inf" (a
 perfect PSNR stays distinguishable from a missing value) and NaN as null;
@@ -101,6 +101,17 @@ def markdown_table(rows: Sequence[Mapping[str, object]], columns: Sequence[str] 
     for r in rows:
         lines.append("| " + " | ".join(format_value(r.get(c), digits) for c in columns) + " |")
     return "\n".join(lines) + "\n"
+
+
+def text_table(rows: Sequence[Mapping[str, object]], columns: Sequence[str] | None = None, digits: int = 4) -> str:
+    """Plain-text table for a terminal, one row per dict: the first column left-aligned, the others right-aligned."""
+    if columns is None:
+        columns = list(dict.fromkeys(k for r in rows for k in r))
+    cells = [list(columns)] + [[format_value(r.get(c), digits) for c in columns] for r in rows]
+    widths = [max(len(line[i]) for line in cells) for i in range(len(columns))]
+    lines = ["  ".join(cell.ljust(w) if i == 0 else cell.rjust(w) for i, (cell, w) in enumerate(zip(line, widths)))
+             for line in cells]
+    return "\n".join(line.rstrip() for line in lines) + "\n"
 
 
 def binned_table(bins: Sequence[Mapping[str, object]], scalar_name: str, metrics: Sequence[str] | None = None,

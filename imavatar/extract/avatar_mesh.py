@@ -36,10 +36,20 @@ def level_set_fn(avatar):
     return getattr(avatar, "level_set_points", None) or avatar.sdf_points
 
 
+DEFAULT_RADIUS = 1.2  # the tracer's default bounding sphere (render/config.py)
+
+
+def mesh_radius(avatar, radius: float | None = None) -> float:
+    """The half-size of the extraction cube: `radius`, else the sphere the avatar was traced in (a trained
+    avatar records it: fitted to its cameras, it holds the shoulders and long hair), else the default."""
+    return float(radius if radius is not None else getattr(avatar, "bounding_radius", DEFAULT_RADIUS))
+
+
 @torch.no_grad()
-def _level_set_mesh(avatar, cond, resolution: int, radius: float, progress: bool | None) -> trimesh.Trimesh:
+def _level_set_mesh(avatar, cond, resolution: int, radius: float | None, progress: bool | None) -> trimesh.Trimesh:
     """Marching cubes of frame 0 of `cond` in the avatar's field space, inside the bounding cube."""
     field = level_set_fn(avatar)
+    radius = mesh_radius(avatar, radius)
 
     def fn(points: torch.Tensor) -> torch.Tensor:
         points = points.to(avatar.device, avatar.dtype)
@@ -49,13 +59,13 @@ def _level_set_mesh(avatar, cond, resolution: int, radius: float, progress: bool
     return extract_mesh(fn, [-radius] * 3, [radius] * 3, resolution, chunk=16384, progress=progress)
 
 
-def canonical_mesh(avatar, resolution: int = 128, radius: float = 1.2, progress: bool | None = None) -> trimesh.Trimesh:
+def canonical_mesh(avatar, resolution: int = 128, radius: float | None = None, progress: bool | None = None) -> trimesh.Trimesh:
     """Marching cubes of the canonical level set (see level_set_fn) inside the bounding cube, largest component."""
     return _level_set_mesh(avatar, avatar.canonical_condition(), resolution, radius, progress)
 
 
 @torch.no_grad()
-def condition_mesh(avatar, cond, b: int = 0, resolution: int = 128, radius: float = 1.2,
+def condition_mesh(avatar, cond, b: int = 0, resolution: int = 128, radius: float | None = None,
                    progress: bool | None = None) -> trimesh.Trimesh:
     """The level set of frame b of `cond` itself (extracted in the field's space under that
     condition, carried to deformed space by the avatar's deformer), coloured by avatar.bake."""
@@ -90,7 +100,7 @@ class AvatarGeometry:
     """Meshes of one avatar for any condition, the way its kind allows: the canonical mesh baked
     once and deformed per condition, or (per_condition_geometry) a level set extracted per condition."""
 
-    def __init__(self, avatar, resolution: int = 128, radius: float = 1.2, progress: bool | None = None):
+    def __init__(self, avatar, resolution: int = 128, radius: float | None = None, progress: bool | None = None):
         self.avatar, self.resolution, self.radius, self.progress = avatar, resolution, radius, progress
         self.per_condition = bool(getattr(avatar, "per_condition_geometry", False))
         self._mesh: trimesh.Trimesh | None = None

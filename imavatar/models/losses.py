@@ -28,16 +28,29 @@ def mask_loss(sdf: Tensor, gt_mask: Tensor, outside: Tensor, alpha: float) -> Te
     return Fn.binary_cross_entropy_with_logits(logits, gt_mask[outside], reduction="sum") / (alpha * sdf.shape[0])
 
 
-def flame_loss(pred: dict, gt: dict, valid: Tensor, n_total: int, w_e: float, w_p: float, w_w: float) -> Tensor:
+def flame_loss(pred: dict, gt: dict, valid: Tensor | dict, n_total: int, w_e: float, w_p: float,
+               w_w: float) -> Tensor:
     """Eq. 13: E, P, W of the deformation field against the nearest template vertex's.
 
-    pred/gt: dicts with E [N, 50, 3], P [N, 36, 3], W [N, 5]; valid: [N] bool (points near the template)
+    pred/gt: dicts with E [N, 50, 3], P [N, 36, 3], W [N, 5]; valid: [N] bool (points near the template),
+    or one such mask per key (the pseudo ground truth by semantic class, train/pseudo_gt.py)
     """
-    if not valid.any():
+    masks = valid if isinstance(valid, dict) else {k: valid for k in ("E", "P", "W")}
+    if not any(m.any() for m in masks.values()):
         return pred["W"].sum() * 0.0
-    def sq(a, b):
-        return ((a[valid] - b[valid]) ** 2).flatten(1).sum(-1).sum()
-    return (w_e * sq(pred["E"], gt["E"]) + w_p * sq(pred["P"], gt["P"]) + w_w * sq(pred["W"], gt["W"])) / n_total
+
+    def sq(k):
+        m = masks[k]
+        return ((pred[k][m] - gt[k][m]) ** 2).flatten(1).sum(-1).sum()
+    return (w_e * sq("E") + w_p * sq("P") + w_w * sq("W")) / n_total
+
+
+def clearance_loss(signed_distance: Tensor, margin: float, n_total: int) -> Tensor:
+    """Hair lies on the skin, never in it: the squared shortfall of the traced canonical points of hair
+    rays below `margin` outside the template (signed_distance [n], differentiable in the points), summed
+    and normalised by all rays like Eq. 11-13. It pushes a surface the template left under the hair
+    (the ears, the scalp) out towards the hair the images show."""
+    return (torch.relu(margin - signed_distance) ** 2).sum() / max(int(n_total), 1)
 
 
 def eikonal_loss(grad: Tensor) -> Tensor:

@@ -2,8 +2,8 @@
 
     decode -> detect (passes.py: whole frames, tile search for small faces, then again on
     the smoothed square crops; mediapipe in a separate interpreter) -> masks -> 68 (+2 iris)
-    keypoints -> fit the morphable head (one shape, per-frame expression/pose/translation)
-    -> <out>/train, <out>/test, preview.png and/or preview.mp4
+    keypoints and semantic class maps -> fit the morphable head (one shape, per-frame
+    expression/pose/translation) -> <out>/train, <out>/test, preview.png and/or preview.mp4
 
 Frames where no face is found are reported and left out of the json.
 """
@@ -21,6 +21,7 @@ from ..data import images as io
 from ..data.camera import intrinsics_matrix
 from ..data.format import JSON_NAME, Frame, Sequence, bbox_from_keypoints, write_sequence
 from ..data.output import replace_own_folder
+from ..data.semantics import FOLDER as SEMANTIC_FOLDER, SUFFIX as SEMANTIC_SUFFIX, write_semantic
 from ..errors import ImavatarError, check_choices, choice
 from ..morphable.flame import with_shape
 from ..morphable.head import MorphableHead
@@ -33,6 +34,7 @@ from .landmarks import CONVENTIONS, keypoint_convention
 from .masks import clean_mask
 from .overlay import PREVIEW_KINDS, write_previews
 from .passes import DetectConfig, FaceTrack, detect_faces
+from .semantic import NECK_DEPTH, semantic_classes
 from .tracking import LandmarkModel, Track, TrackingConfig, fit_landmarks
 from .video import Footage, read_footage
 
@@ -62,6 +64,8 @@ class PreprocessConfig:
     dense: bool = False
     """fit the built-in head (builtin:space, builtin:0) to all 468 face-mesh points too (calibrated dense
     correspondences), not only the 68 (+2) keypoints, which are written unchanged"""
+    neck_depth: float = NECK_DEPTH
+    """semantic maps: the neck line (neck skin above, cloth below) this fraction of the face height under the chin"""
     detect: DetectConfig = field(default_factory=DetectConfig)
     tracking: TrackingConfig = field(default_factory=TrackingConfig)
 
@@ -103,13 +107,15 @@ class Crops:
     images: np.ndarray  # [M, S, S, 3] uint8
     masks: np.ndarray  # [M, S, S] bool
     keypoints: np.ndarray  # [M, 70, 2] pixels of the crop
-    mesh: np.ndarray  # [M, 478, 2] the face-mesh points behind them, pixels of the crop
+    mesh: np.ndarray | None  # [M, 478, 2] the face-mesh points behind them, pixels of the crop (None: not kept)
     boxes: np.ndarray  # [M, 3] (cx, cy, size) in source pixels
     second_pass: np.ndarray  # [M] bool: keypoints from the detection on the crop (else on the whole frame)
+    semantic: np.ndarray  # [M, S, S] uint8 classes of data/semantics.py
 
 
-def crop_frames(footage: Footage, faces: FaceTrack, keep: np.ndarray, S: int, convention: str = "ibug") -> Crops:
-    """S x S crops, masks and keypoints (in `convention`) of the kept frames."""
+def crop_frames(footage: Footage, faces: FaceTrack, keep: np.ndarray, S: int, convention: str = "ibug",
+                neck_depth: float = NECK_DEPTH) -> Crops:
+    """S x S crops, masks, keypoints (in `convention`) and semantic class maps of the kept frames."""
     idx = np.flatnonzero(keep)
     boxes = faces.boxes[idx]
     images = np.stack([crop_image(footage.frames[i], b, S, fill=(0, 0, 0)) for i, b in zip(idx, boxes)])
@@ -118,8 +124,11 @@ def crop_frames(footage: Footage, faces: FaceTrack, keep: np.ndarray, S: int, co
     resize = (lambda m: m) if R == S else (lambda m: np.array(Image.fromarray(m).resize((S, S), Image.BILINEAR)))  # noqa: E731
     masks = np.stack([clean_mask(resize(faces.mask[i])) for i in idx])
     kps = faces.keypoints(S, convention)[idx]
-    mesh = faces.mesh(S)[idx] if faces.crop_mesh is not None else np.zeros((len(idx), 478, 2))
-    return Crops(images, masks, kps.astype(np.float32), mesh.astype(np.float32), boxes, faces.crop_found[idx].copy())
+    mesh = faces.mesh(S)[idx].astype(np.float32) if faces.crop_mesh is not None else None
+    # the same face-mesh points as the keypoints (second pass, else the first's mapped), in crop pixels at S
+    semantic = np.stack([semantic_classes(m, None if mesh is None else mesh[j], f"frame {i}", neck_depth)
+                         for j, (i, m) in enumerate(zip(idx, masks))])
+    return Crops(images, masks, kps.astype(np.float32), mesh, boxes, faces.crop_found[idx].copy(), semantic)
 
 
 def shape_params_of(track: Track, minimum: int) -> np.ndarray:
@@ -137,6 +146,7 @@ def write_split(root: Path, positions: np.ndarray, crops: Crops, track: Track, i
     for k, p in enumerate(positions, start=1):
         io.write_png(root / "image" / f"{k}.png", crops.images[p])
         io.write_png(root / "mask" / f"{k}.png", crops.masks[p].astype(np.uint8) * 255)
+        write_semantic(root / SEMANTIC_FOLDER / f"{k}{SEMANTIC_SUFFIX}", crops.semantic[p])
         kp = 2 * crops.keypoints[p] / S - 1
         frames.append(Frame(file_path=f"./image/{k}", world_mat=world[p], expression=track.expression[p],
                             pose=track.pose[p], bbox=bbox_from_keypoints(kp[:68]), flame_keypoints=kp,
@@ -174,6 +184,9 @@ def preprocess(source: str | Path, out: str | Path, spec: HeadSpec, cfg: Preproc
     cfg = cfg or PreprocessConfig()
     if cfg.resolution < 32:
         raise ImavatarError(f"--res must be >= 32 pixels, got {cfg.resolution}")
+    if not cfg.neck_depth >= 0:
+        raise ImavatarError(f"neck_depth (semantic maps) must be >= 0 (a fraction of the face height), "
+                            f"got {cfg.neck_depth}")
     check_choices(cfg)
     t0 = time.perf_counter()
     out = Path(out)
@@ -193,7 +206,7 @@ def preprocess(source: str | Path, out: str | Path, spec: HeadSpec, cfg: Preproc
 
     S = cfg.resolution
     convention = keypoint_convention(subject or spec.name) if cfg.keypoints == "auto" else cfg.keypoints
-    crops = crop_frames(footage, faces, keep, S, convention)
+    crops = crop_frames(footage, faces, keep, S, convention, cfg.neck_depth)
     K = intrinsics_matrix(torch.from_numpy(intrinsics), S).numpy()
     head = MorphableHead(spec).float()
     table = dense_table() if cfg.dense and convention == "builtin" and faces.crop_mesh is not None else None
@@ -210,7 +223,9 @@ def preprocess(source: str | Path, out: str | Path, spec: HeadSpec, cfg: Preproc
             "keypoints": convention, "dense_points": 0 if table is None else len(table.point),
             "frames_decoded": int(len(keep)), "frames_without_face": dropped.tolist(),
             "global_rotation": "fixed to zero; the neck carries the head rotation",
-            "shape": {"fitted": int(len(track.shape)), "note": note}}
+            "shape": {"fitted": int(len(track.shape)), "note": note},
+            "semantic": {"method": "face-mesh oval, eyes and inner lips; neck and cloth split by a neck line",
+                         "neck_depth": cfg.neck_depth}}
     err = track.error_px
     summary = {"out": str(out), "frames": int(len(keep)), "kept": int(keep.sum()),
                "dropped": dropped.tolist(), "splits": {}, "fit_error_px": float(err.mean()),
@@ -227,7 +242,7 @@ def preprocess(source: str | Path, out: str | Path, spec: HeadSpec, cfg: Preproc
         summary["splits"][name] = {"path": str(out / name), "frames": int(len(pos)),
                                    "seconds": [float(times[pos[0]]), float(times[pos[-1]])]}
     previews = write_previews(out, cfg.preview, MorphableHead(shaped).float(), crops.images, crops.keypoints, track,
-                              K, footage.fps, cfg.preview_cells, progress)
+                              K, footage.fps, cfg.preview_cells, progress, semantic=crops.semantic)
     summary["previews"] = [str(p) for p in previews]
     summary["seconds"] = time.perf_counter() - t0
     return summary

@@ -1,14 +1,17 @@
 """A PNG grid to judge the tracking: each cell a frame with the projected posed mesh
 (front-facing triangles as a light wireframe), the detected landmarks (green) and the
-fitted ones (red)."""
+fitted ones (red), and beside it the frame's semantic classes over the image."""
 from __future__ import annotations
 
 import numpy as np
 from PIL import Image, ImageDraw
 
+from ..data.semantics import colorize
+
 DETECTED = (40, 220, 40, 255)
 FITTED = (235, 40, 40, 255)
 MESH = (80, 160, 255, 70)
+SEMANTIC_ALPHA = 0.6  # weight of the class colours over the image: the classes read, the face still shows
 
 
 def front_faces(uv: np.ndarray, faces: np.ndarray) -> np.ndarray:
@@ -36,6 +39,20 @@ def draw_cell(image: np.ndarray, mesh_uv: np.ndarray | None, faces: np.ndarray |
         for u, v in pts:
             draw.ellipse([u - r, v - r, u + r, v + r], fill=colour)
     return Image.alpha_composite(base, layer).convert("RGB")
+
+
+def semantic_panel(image: np.ndarray, classes: np.ndarray, alpha: float = SEMANTIC_ALPHA) -> Image.Image:
+    """image [S, S, 3] uint8, classes [S, S] (data/semantics.py) -> the class colours blended over the image."""
+    blend = (1 - alpha) * image.astype(np.float32) + alpha * colorize(classes).astype(np.float32)
+    return Image.fromarray(np.clip(blend + 0.5, 0, 255).astype(np.uint8))
+
+
+def side_by_side(left: Image.Image, right: Image.Image) -> Image.Image:
+    """Two images of one height -> one, left first."""
+    out = Image.new("RGB", (left.width + right.width, left.height))
+    out.paste(left, (0, 0))
+    out.paste(right, (left.width, 0))
+    return out
 
 
 def grid(cells: list[Image.Image], columns: int = 4) -> Image.Image:

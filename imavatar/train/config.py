@@ -17,7 +17,8 @@ INITS = ("template", "sphere")
 LEGACY = {"init": "sphere", "flame_distance_weight": 0.0, "lr_warmup": 0, "deformation_init": "distill",
           "grad_clip": 0.0, "geometry_init": "fit", "template_prior_sampling": "vertex", "template_sdf_smooth": 0,
           "template_sdf_parts": False, "template_sdf_gradient": "cell",
-          "template_sdf_face": 0.0, "eikonal_region": "cube", "sdf_residual_on_parts": True}
+          "template_sdf_face": 0.0, "eikonal_region": "cube", "sdf_residual_on_parts": True,
+          "semantic_priors": False, "hair_clearance_weight": 0.0, "fit_bounds": False}
 DEFORMATION_INITS = ("prior", "distill")
 EIKONAL_REGIONS = ("template", "cube")
 GEOMETRY_INITS = ("prior", "fit")
@@ -80,6 +81,20 @@ class TrainConfig:
     """steps between FLAME distance milestones (halving every 500 steps let the surface drift from
     the template faster than photometric detail grew: 30 deg test normal error after a 10-minute
     demo against 21 deg after 3 minutes)"""
+    semantic_priors: bool = True
+    """where the data has semantic maps (semantic/<k>.png), the FLAME distance term and the template's E, P, W
+    act on skin only; hair is skinned rigidly to the head and clothing to the global joint, at any distance
+    from the template (train/pseudo_gt.py class_targets); off: every hit inside the mask is skin"""
+    hair_clearance_weight: float = 1000.0
+    """with semantic maps: weight of the squared shortfall of hair rays' traced canonical points below
+    --hair-clearance outside the template, which moves the template's ears and scalp out from under the
+    hair (0 = off)"""
+    hair_clearance: float = 0.02
+    """with semantic maps: the least distance (scaled units; 5 mm on a FLAME head) hair lies outside the
+    template's skin"""
+    fit_bounds: bool = True
+    """grow the tracer's bounding sphere (--bounding-radius, never shrunk) to hold everything the training
+    cameras see, so shoulders and long hair in the frame can be learned"""
     init: str = choice("template", INITS)
     """'template': start the canonical sdf and the deformation field from the morphable head
     (--geometry-init and --deformation-init say how); 'sphere': the paper's sphere start"""
@@ -222,6 +237,9 @@ class TrainConfig:
         if self.sdf_residual_scale < 0:
             raise ImavatarError(f"--sdf-residual-scale must be >= 0 (0: the template's surface stays as baked), "
                                 f"got {self.sdf_residual_scale}")
+        if self.hair_clearance_weight < 0 or self.hair_clearance < 0:
+            raise ImavatarError(f"--hair-clearance-weight and --hair-clearance must be >= 0, got "
+                                f"{self.hair_clearance_weight} and {self.hair_clearance}")
         if self.grad_clip < 0:
             raise ImavatarError(f"--grad-clip must be >= 0 (0 = off), got {self.grad_clip}")
         for name, value in (("table_lr_factor", self.table_lr_factor), ("shading_lr_factor", self.shading_lr_factor),

@@ -52,11 +52,13 @@ def avatar_from_state(state: dict, path: str | Path = "checkpoint", device="cpu"
         first = str(err).splitlines()[0]
         raise ImavatarError(f"{path}: weights do not fit the stored model configuration ({first})") from None
     avatar.to(device).eval()
+    tracer = TracerConfig.from_dict(state["tracer"], source=str(path))
+    avatar.bounding_radius = tracer.bounding_radius  # meshes are extracted where it was traced
     dist = state.get("train_params") or {}
     return TrainedAvatar(
         avatar=avatar,
         method=state.get("method", "imavatar"),
-        tracer=TracerConfig.from_dict(state["tracer"], source=str(path)),
+        tracer=tracer,
         step=int(state.get("step", 0)),
         train_expression=np.asarray(dist.get("expression", np.zeros((0, 50))), np.float32),
         train_pose=np.asarray(dist.get("pose", np.zeros((0, 15))), np.float32),

@@ -37,3 +37,46 @@ class NearestVertexLookup:
         """points: [N, 3] canonical -> ({E, P, W} of the nearest vertex, valid [N] within max_distance)."""
         idx, dist = self.nearest(points.detach())
         return dict(E=self.E[idx], P=self.P[idx], W=self.W[idx]), dist < self.max_distance
+
+
+GLOBAL, NECK, JAW, EYE_L, EYE_R = range(5)  # the joints of every head (morphable/spec.py)
+
+
+def head_rigid_weights(W: Tensor) -> Tensor:
+    """Template skinning weights [N, 5] made rigid with the head: what the global joint and the eyes held
+    goes to the neck, the jaw keeps its share. Hair on the scalp, beside the neck or over the ears moves
+    with the head, a beard on the chin with the jaw; none of it moves with the torso or the gaze."""
+    out = W.clone()
+    out[:, NECK] = W[:, GLOBAL] + W[:, NECK] + W[:, EYE_L] + W[:, EYE_R]
+    out[:, [GLOBAL, EYE_L, EYE_R]] = 0.0
+    return out
+
+
+def class_targets(gt: dict, near: Tensor, inside: Tensor, semantic: Tensor | None) -> tuple[dict, dict]:
+    """The E, P, W pseudo ground truth by semantic class (the authors' get_gt_blendshape with gt_w_seg):
+
+        skin, eyes     the nearest template vertex's E, P, W, where the point is near the template
+        mouth inside   the same, with no pose correctives (P = 0)
+        hair           no blendshapes, head-rigid weights (head_rigid_weights), at any distance
+        cloth          no blendshapes, all weight on the global joint (the neck's parent), at any distance
+        other          nothing (hats, hands, glasses: the images decide)
+
+    gt: E [N, 50, 3], P [N, 36, 3], W [N, 5] of the nearest vertex; near, inside: [N] bool (traced hits
+    inside the GT mask); semantic: [N] class ids of data/semantics.py, or None (no classes: every hit
+    near the template, as without segmentation) -> (targets, valid masks {E, P, W} [N] bool)."""
+    from ..data import semantics as sem
+
+    if semantic is None:
+        valid = inside & near
+        return gt, {k: valid for k in ("E", "P", "W")}
+    semantic = semantic.to(near.device).long()
+    templated = (semantic == sem.SKIN) | (semantic == sem.EYES) | (semantic == sem.MOUTH)
+    hair, cloth, mouth = semantic == sem.HAIR, semantic == sem.CLOTH, semantic == sem.MOUTH
+    E, P, W = gt["E"].clone(), gt["P"].clone(), gt["W"].clone()
+    off = hair | cloth
+    E[off] = 0.0
+    P[off | mouth] = 0.0
+    W[hair] = head_rigid_weights(gt["W"][hair])
+    W[cloth] = torch.nn.functional.one_hot(torch.tensor(GLOBAL), W.shape[1]).to(W)
+    valid = inside & ((templated & near) | off)
+    return {"E": E, "P": P, "W": W}, {k: valid for k in ("E", "P", "W")}

@@ -35,7 +35,9 @@ from .frame_codes import FrameCodes
 from .guard import DivergenceGuard
 from .logger import ScalarLogger
 from ..methods import METHODS, build_avatar, make_renderer
-from .pseudo_gt import NearestVertexLookup
+from .pseudo_gt import NearestVertexLookup, class_targets
+from ..data import semantics as sem
+from ..data.camera import frustum_radius
 from .template_init import initialise_from_template, parameter_groups
 from ..morphable.template_surface import TemplateSurface
 from .validation import save_validation_image
@@ -87,6 +89,10 @@ class Trainer:
         self.dataset = FrameDataset(split, resolution=cfg.resolution or None, load_extras=False, progress=progress)
         if cfg.resolution == 0:  # the dataset's own; recorded so eval and resumes render at the same size
             self.cfg = cfg = replace(cfg, resolution=int(self.dataset.output_size(0)[0]))
+        if state is None and cfg.fit_bounds:  # recorded in the config: a resume keeps the sphere
+            radius = self._visible_radius(split)
+            if radius > cfg.tracing.bounding_radius:
+                self.cfg = cfg = replace(cfg, tracing=replace(cfg.tracing, bounding_radius=round(radius, 3)))
         if state is not None and "head" in state:
             self.spec, self.subject = HeadSpec.from_arrays(state["head"], str(self.ckpt_path)), subject
         else:
@@ -108,6 +114,7 @@ class Trainer:
                 fields.geometry.residual_on_parts = cfg.sdf_residual_on_parts or not cfg.template_sdf_parts
                 fields.geometry.softplus_beta = cfg.sdf_residual_beta
         self.avatar = build_avatar(self.spec, cfg.preset, device=self.device, method=cfg.method, fields=fields)
+        self.avatar.bounding_radius = cfg.tracing.bounding_radius  # meshes are extracted where it is traced
         # methods that always carry a per-frame code (NerFACE) say how long it is
         latent_dim = getattr(self.avatar, "frame_latent_dim", fields.geometry.latent_dim)
         self.codes = FrameCodes(len(self.dataset), latent_dim, cfg.refine_pose).to(self.device)
@@ -118,7 +125,8 @@ class Trainer:
         self.pseudo_gt = NearestVertexLookup.from_head(self.avatar.head, cfg.flame_max_distance)
         self.surface_method = getattr(self.avatar, "training_losses", None) is None  # volumetric ones have no sdf
         self.template = (TemplateSurface.from_head(self.avatar.head)
-                         if self.uses_flame_distance or (state is None and cfg.init == "template") else None)
+                         if self.uses_flame_distance or self.uses_clearance or (state is None and cfg.init == "template")
+                         else None)
         if state is None and cfg.init == "template" and self.surface_method:
             self._initialise_from_template()
         self.guard = DivergenceGuard()
@@ -145,6 +153,23 @@ class Trainer:
     @property
     def uses_flame_distance(self) -> bool:
         return self.cfg.flame_distance_weight > 0 and METHODS[self.cfg.method].flame_supervision
+
+    @property
+    def uses_clearance(self) -> bool:
+        return self.cfg.semantic_priors and self.cfg.hair_clearance_weight > 0 and self.has_semantics
+
+    @property
+    def has_semantics(self) -> bool:
+        return any(sem.FOLDER in extras for extras in self.dataset.extras)
+
+    def _visible_radius(self, split) -> float:
+        """frustum_radius of the training cameras, 5 % spare (data/camera.py)."""
+        seq = split.sequences[0]
+        H, W = self.dataset.output_size(0)
+        from ..data.camera import intrinsics_matrix
+        mats = torch.tensor(np.stack([seq.frames[f].world_mat for s, f in split.items if s == 0]), dtype=torch.float64)
+        K = intrinsics_matrix(torch.tensor(np.asarray(seq.intrinsics), dtype=torch.float64), (H, W))
+        return 1.05 * frustum_radius(mats, K, H, W, self.cfg.tracing.bounding_center)
 
     def _initialise_from_template(self) -> None:
         """Fresh runs only (a resume loads the trained weights instead); the coarse mesh of the fast
@@ -242,7 +267,9 @@ class Trainer:
             terms = own(out, gt_rgb, gt_mask, cfg)
             total = terms.pop("total") * hit.shape[0] / cfg.rays  # this rank's share of the batch
         else:
-            terms, total = self._surface_losses(out, gt_rgb, gt_mask, generator, cond)
+            semantic = rb.extras.get("semantic") if self.cfg.semantic_priors else None
+            terms, total = self._surface_losses(out, gt_rgb, gt_mask, generator, cond,
+                                                None if semantic is None else semantic.to(dev))
         if self.step in self._nan_steps:
             total = total * float("nan")
         terms["total"] = total
@@ -260,8 +287,10 @@ class Trainer:
         prior.ensure()
         return prior.lo, prior.hi
 
-    def _surface_losses(self, out, gt_rgb, gt_mask, generator: torch.Generator, cond=None) -> tuple[dict, torch.Tensor]:
-        """Eq. 11-14 (+ the authors' FLAME distance, eikonal and volume skinning-weight terms) -> terms, total"""
+    def _surface_losses(self, out, gt_rgb, gt_mask, generator: torch.Generator, cond=None,
+                        semantic: torch.Tensor | None = None) -> tuple[dict, torch.Tensor]:
+        """Eq. 11-14 (+ the authors' FLAME distance, eikonal and volume skinning-weight terms) -> terms, total.
+        semantic: [N] classes of the rays' pixels (data/semantics.py) or None: the priors act by class."""
         cfg, dev = self.cfg, self.device
         hit = out.hit[0]
         inside = hit & gt_mask
@@ -277,15 +306,23 @@ class Trainer:
                 terms["flame"] = own({k: v[0] for k, v in out.fields.items()}, gt, inside & near, hit.shape[0], cfg)
             else:
                 pred = {k: out.fields[k][0] for k in ("E", "P", "W")}
-                terms["flame"] = L.flame_loss(pred, gt, inside & near, hit.shape[0], cfg.flame_e, cfg.flame_p,
+                target, valid = class_targets(gt, near, inside, semantic)
+                terms["flame"] = L.flame_loss(pred, target, valid, hit.shape[0], cfg.flame_e, cfg.flame_p,
                                               cfg.flame_w)
             total = total + cfg.flame_weight * terms["flame"] * ray_share
         if self.uses_flame_distance:
-            terms["flame_distance"] = L.flame_distance_loss(self.template.squared_distance(out.x_c[0][inside]),
+            # the authors' skin pixels (class 0); without classes every hit inside the mask
+            skin = inside if semantic is None else inside & ((semantic == sem.SKIN) | (semantic == sem.EYES))
+            terms["flame_distance"] = L.flame_distance_loss(self.template.squared_distance(out.x_c[0][skin]),
                                                                hit.shape[0])
             weight = L.milestone_weight(cfg.flame_distance_weight, cfg.flame_distance_decay, cfg.flame_distance_every,
                                         self.step)
             total = total + weight * terms["flame_distance"] * ray_share
+        if semantic is not None and self.uses_clearance:
+            hair = inside & (semantic == sem.HAIR)
+            terms["hair_clearance"] = L.clearance_loss(self.template.tangent_signed_distance(out.x_c[0][hair]),
+                                                       cfg.hair_clearance, hit.shape[0])
+            total = total + cfg.hair_clearance_weight * terms["hair_clearance"] * ray_share
         if (cfg.albedo_smoothness_weight > 0 and cond is not None
                 and getattr(self.avatar.texture, "shading", None) is not None):
             x = out.x_c[0][inside].detach()  # the prior shapes the albedo, it does not move the points
@@ -312,8 +349,10 @@ class Trainer:
             total = total + cfg.eikonal_weight * terms["eikonal"] * point_share
             fields = self.avatar.deformer.point_fields(pts) if self.uses_flame_loss and cfg.volume_w_weight > 0 else {}
             if "W" in fields:  # deformers with canonical skinning weights
-                gt, _ = self.pseudo_gt(pts)
-                terms["volume_w"] = ((fields["W"] - gt["W"]) ** 2).sum(-1).mean()
+                gt, near = self.pseudo_gt(pts)
+                # with classes, far from the template the weights are the hair's and clothing's to learn
+                keep = near if semantic is not None else torch.ones_like(near)
+                terms["volume_w"] = ((fields["W"] - gt["W"]) ** 2).sum(-1)[keep].sum() / max(len(pts), 1)
                 total = total + cfg.volume_w_weight * terms["volume_w"] * point_share
         return terms, total
 

@@ -162,7 +162,7 @@ def test_same_seed_same_bytes(tmp_path, ellipsoid_head):
     generate(tmp_path / "a", ellipsoid_head, cfg, progress=False)
     generate(tmp_path / "b", ellipsoid_head, cfg, progress=False)
     files = _walk(tmp_path / "a")
-    assert files == _walk(tmp_path / "b") and len(files) == 2 + 4 * 3 + 5 * 2
+    assert files == _walk(tmp_path / "b") and len(files) == 2 + 5 * 3 + 6 * 2  # json; image, mask, normal, depth, semantic (+ mesh in test)
     _, mismatch, errors = filecmp.cmpfiles(tmp_path / "a", tmp_path / "b", files, shallow=False)
     assert not mismatch and not errors
     other = SynthConfig(resolution=24, train_frames=3, test_frames=2, seed=6)

@@ -45,7 +45,7 @@ def test_detail_none_renders_the_head_as_the_plain_generator_does(tmp_path, elli
             render_sequence(tmp_path / "old" / name, head, expr, pose, intr, r, cfg, meta, name == "test",
                             progress=False)
     files = _files(tmp_path / "new")
-    assert files == _files(tmp_path / "old") and len(files) == 2 + 4 * 3 + 5 * 2
+    assert files == _files(tmp_path / "old") and len(files) == 2 + 5 * 3 + 6 * 2
     _, mismatch, errors = filecmp.cmpfiles(tmp_path / "new", tmp_path / "old", files, shallow=False)
     assert not mismatch and not errors
     assert SynthConfig().detail == "none"  # library callers keep today's data unless they ask
