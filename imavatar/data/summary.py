@@ -5,6 +5,7 @@ import numpy as np
 
 from ..morphable.spec import JOINT_NAMES
 from . import images as io
+from . import semantics as sem
 from .format import EXTRA_FOLDERS, Sequence
 
 
@@ -27,7 +28,7 @@ def summarize(seq: Sequence, mask_stats: bool = True) -> dict:
         "pose": {name: {"magnitude": [float(mags[:, j].min()), float(mags[:, j].max())],
                         "min": pose[:, j].min(0).tolist(), "max": pose[:, j].max(0).tolist()}
                  for j, name in enumerate(JOINT_NAMES)},
-        "extras": [d for d in (*EXTRA_FOLDERS, "mesh") if seq.has_folder(d)],
+        "extras": [d for d in (*EXTRA_FOLDERS, "mesh", sem.FOLDER) if seq.has_folder(d)],
         "image_numbers": [min(f.image_number for f in seq.frames), max(f.image_number for f in seq.frames)],
     }
     if mask_stats:
@@ -40,6 +41,11 @@ def summarize(seq: Sequence, mask_stats: bool = True) -> dict:
         full = np.where(cover == 1)[0]
         if len(full):
             notes.append(f"{len(full)} frame(s) have a mask covering the whole image (first: frame {int(full[0])})")
+    if mask_stats and seq.has_folder(sem.FOLDER):  # a few frames tell what the classes cover
+        picks = np.unique(np.linspace(0, len(seq) - 1, min(len(seq), 8)).round().astype(int))
+        maps = np.concatenate([sem.read_semantic(seq.extra_path(int(i), sem.FOLDER, sem.SUFFIX), seq.where(int(i))).ravel()
+                               for i in picks])
+        out["classes"] = sem.class_fractions(maps)
     out["notes"] = notes
     return out
 
@@ -65,6 +71,9 @@ def format_summary(s: dict) -> str:
     if "mask_coverage" in s:
         lines.append("  mask         foreground fraction min {:.3f}  mean {:.3f}  max {:.3f}".format(*s["mask_coverage"]))
     lines.append(f"  extras       {', '.join(s['extras']) if s['extras'] else 'none'}")
+    if s.get("classes"):
+        lines.append("  classes      " + "  ".join(f"{k} {v:.1%}" for k, v in s["classes"].items() if v > 0)
+                     + " of the foreground")
     if s["notes"]:
         lines.append("  problems found:")
         lines.extend(f"    - {n}" for n in s["notes"])

@@ -157,7 +157,7 @@ def mesh_solid(fn, lo: np.ndarray, hi: np.ndarray, cell: float = CELL) -> tuple[
     grid = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
     values = fn(grid).reshape(*n)
     verts, faces, _, _ = marching_cubes(values, 0.0, spacing=tuple((hi - lo) / (n - 1)))
-    return verts + lo, faces[:, ::-1].copy()  # skimage winds faces inwards for a negative inside
+    return verts + lo, faces  # skimage winds them towards increasing values: outwards for an sdf
 
 
 def keep_visible(faces: np.ndarray, hidden: np.ndarray) -> np.ndarray:

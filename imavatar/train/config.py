@@ -18,7 +18,8 @@ LEGACY = {"init": "sphere", "flame_distance_weight": 0.0, "lr_warmup": 0, "defor
           "grad_clip": 0.0, "geometry_init": "fit", "template_prior_sampling": "vertex", "template_sdf_smooth": 0,
           "template_sdf_parts": False, "template_sdf_gradient": "cell",
           "template_sdf_face": 0.0, "eikonal_region": "cube", "sdf_residual_on_parts": True,
-          "semantic_priors": False, "hair_clearance_weight": 0.0, "fit_bounds": False}
+          "semantic_priors": False, "hair_clearance_weight": 0.0, "fit_bounds": False,
+          "rigid_w_weight": 0.0, "mask_weight_beyond": None}
 DEFORMATION_INITS = ("prior", "distill")
 EIKONAL_REGIONS = ("template", "cube")
 GEOMETRY_INITS = ("prior", "fit")
@@ -53,7 +54,12 @@ class TrainConfig:
     lr_half_life: int = 3000
     """steps after which the learning rate has halved (exponential decay)"""
     mask_weight: float = 2.0
-    """lambda_M of Eq. 14"""
+    """lambda_M of Eq. 14 (the authors' release: 100; see --mask-weight-beyond)"""
+    mask_weight_beyond: float = 10.0
+    """with semantic maps: lambda_M for the rays of hair, clothing and other pixels, beyond the template's
+    silhouette, which grow from this term. 12-minute runs on a volume subject, 10 on every ray: whole-mask
+    PSNR 17.0 against 15.2 dB at 2, silhouette IoU 0.950 against 0.923, but the demo's face lost 0.2 dB and
+    0.3 deg; skin and background rays keep --mask-weight (benchmarks/README.md)"""
     mask_alpha: float = 50.0
     """occupancy = sigmoid(-alpha * sdf) in the mask loss"""
     flame_weight: float = 1.0
@@ -85,13 +91,17 @@ class TrainConfig:
     """where the data has semantic maps (semantic/<k>.png), the FLAME distance term and the template's E, P, W
     act on skin only; hair is skinned rigidly to the head and clothing to the global joint, at any distance
     from the template (train/pseudo_gt.py class_targets); off: every hit inside the mask is skin"""
+    rigid_w_weight: float = 10.0
+    """with semantic maps: weight of the squared error of the skinning weights of hair and clothing hits against
+    their rigid targets (head, global joint); lambda_w of Eq. 13 (0.1) is too weak to hold them, and hair that
+    half follows the torso lags the head when the neck turns beyond the training range (0 = Eq. 13 alone)"""
     hair_clearance_weight: float = 1000.0
     """with semantic maps: weight of the squared shortfall of hair rays' traced canonical points below
     --hair-clearance outside the template, which moves the template's ears and scalp out from under the
     hair (0 = off)"""
-    hair_clearance: float = 0.02
-    """with semantic maps: the least distance (scaled units; 5 mm on a FLAME head) hair lies outside the
-    template's skin"""
+    hair_clearance: float = 0.01
+    """with semantic maps: the least distance (scaled units; 2.5 mm on a FLAME head) hair lies outside the
+    template's skin (thin hair at a hairline lies closer; a larger margin would lift it)"""
     fit_bounds: bool = True
     """grow the tracer's bounding sphere (--bounding-radius, never shrunk) to hold everything the training
     cameras see, so shoulders and long hair in the frame can be learned"""

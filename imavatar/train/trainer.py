@@ -294,11 +294,16 @@ class Trainer:
         cfg, dev = self.cfg, self.device
         hit = out.hit[0]
         inside = hit & gt_mask
+        outside = ~inside & out.sdf_valid[0]
         terms = {"rgb": L.rgb_loss(out.rgb[0], gt_rgb, inside),
-                 "mask": L.mask_loss(out.sdf[0], gt_mask.float(), ~inside & out.sdf_valid[0], cfg.mask_alpha)}
+                 "mask": L.mask_loss(out.sdf[0], gt_mask.float(), outside, cfg.mask_alpha)}
         # per-rank losses are means over this rank's rays; rescale to the global batch
         ray_share = hit.shape[0] / cfg.rays
         total = (terms["rgb"] + cfg.mask_weight * terms["mask"]) * ray_share
+        if semantic is not None and cfg.mask_weight_beyond is not None and cfg.mask_weight_beyond != cfg.mask_weight:
+            beyond = (semantic == sem.HAIR) | (semantic == sem.CLOTH) | (semantic == sem.OTHER)
+            terms["mask_beyond"] = L.mask_loss(out.sdf[0], gt_mask.float(), outside & beyond, cfg.mask_alpha)
+            total = total + (cfg.mask_weight_beyond - cfg.mask_weight) * terms["mask_beyond"] * ray_share
         if self.uses_flame_loss and out.fields:
             gt, near = self.pseudo_gt(out.x_c[0])
             own = getattr(self.avatar, "flame_loss", None)  # baselines supervise other quantities
@@ -309,6 +314,10 @@ class Trainer:
                 target, valid = class_targets(gt, near, inside, semantic)
                 terms["flame"] = L.flame_loss(pred, target, valid, hit.shape[0], cfg.flame_e, cfg.flame_p,
                                               cfg.flame_w)
+                if semantic is not None and cfg.rigid_w_weight > 0:
+                    rigid = inside & ((semantic == sem.HAIR) | (semantic == sem.CLOTH))
+                    terms["rigid_w"] = ((pred["W"][rigid] - target["W"][rigid]) ** 2).sum() / max(hit.shape[0], 1)
+                    total = total + cfg.rigid_w_weight * terms["rigid_w"] * ray_share
             total = total + cfg.flame_weight * terms["flame"] * ray_share
         if self.uses_flame_distance:
             # the authors' skin pixels (class 0); without classes every hit inside the mask

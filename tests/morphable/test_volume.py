@@ -46,16 +46,20 @@ def test_hair_moves_with_the_head_and_the_torso_with_the_global_joint(subject):
     rest_hair, posed_hair = out.vertices[0, n_head:n_head + n_hair], out.vertices[1, n_head:n_head + n_hair]
     # rigid: pairwise distances are kept, and the rotation is the neck's
     i = torch.randperm(n_hair, generator=torch.Generator().manual_seed(0))[:200]
-    torch.testing.assert_close(torch.cdist(rest_hair[i], rest_hair[i]), torch.cdist(posed_hair[i], posed_hair[i]),
-                               atol=1e-4, rtol=0)
+    exact = dict(compute_mode="donot_use_mm_for_euclid_dist")
+    torch.testing.assert_close(torch.cdist(rest_hair[i], rest_hair[i], **exact),
+                               torch.cdist(posed_hair[i], posed_hair[i], **exact), atol=1e-5, rtol=0)
     A = out.transforms[1, 1]
     torch.testing.assert_close(posed_hair, rest_hair @ A[:3, :3].T + A[:3, 3], atol=1e-5, rtol=0)
     torso = slice(n_head + n_hair, None)
     torch.testing.assert_close(out.vertices[0, torso], out.vertices[1, torso])  # no global pose: the torso stays
-    p[1, 0:3] = torch.tensor([0.0, 0.3, 0.0])  # the global joint turns everything
+    p[1, 0:3] = torch.tensor([0.0, 0.3, 0.0])  # the global joint turns everything, about the root joint
     with torch.no_grad():
-        turned = subject(e, p).vertices[1, torso]
-    torch.testing.assert_close(turned, out.vertices[0, torso] @ _rot_y(0.3).T, atol=1e-4, rtol=0)
+        turned = subject(e, p)
+    A0 = turned.transforms[1, 0]
+    torch.testing.assert_close(A0[:3, :3], _rot_y(0.3), atol=1e-5, rtol=0)
+    torch.testing.assert_close(turned.vertices[1, torso], out.vertices[0, torso] @ A0[:3, :3].T + A0[:3, 3],
+                               atol=1e-5, rtol=0)
 
 
 def test_the_beard_follows_the_jaw(subject):
@@ -76,7 +80,7 @@ def test_visible_faces_keep_the_seams_closed():
 
 
 def test_mesh_solid_of_a_sphere_is_the_sphere():
-    v, f = mesh_solid(lambda p: np.linalg.norm(p, axis=1) - 0.1, np.full(3, -0.15), np.full(3, 0.15), cell=0.01)
+    v, f = mesh_solid(lambda p: np.linalg.norm(p, axis=1) - 0.1, np.full(3, -0.153), np.full(3, 0.15), cell=0.01)
     r = np.linalg.norm(v, axis=1)
     assert abs(r.mean() - 0.1) < 0.002
     tri = v[f]

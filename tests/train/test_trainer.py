@@ -184,3 +184,36 @@ def test_the_albedo_smoothness_term_penalises_the_albedos_change_and_reaches_the
     assert "albedo_smoothness" in trainer.run(iters=2)
     off = Trainer(tiny_dataset, tmp_path / "off", tiny_config(), progress=False)
     assert "albedo_smoothness" not in off.losses(rb, off.renderer(rays, cond), torch.Generator().manual_seed(4), cond)
+
+
+def test_semantic_classes_steer_the_distance_term_and_the_hair_clearance(tiny_dataset, tmp_path):
+    from imavatar.data import semantics as sem
+
+    cfg = tiny_config(init="template", flame_distance_weight=100.0, template_sdf_resolution=32,
+                      template_prior_resolution=16)
+    trainer = Trainer(tiny_dataset, tmp_path / "run", cfg, progress=False)
+    assert trainer.has_semantics and trainer.uses_clearance  # the synthetic data carries its true classes
+    # the sphere holds what the cameras see, and is recorded for resumes, eval and meshes
+    radius = trainer._visible_radius(trainer.dataset.split)
+    assert trainer.cfg.tracing.bounding_radius == pytest.approx(max(1.2, round(radius, 3)))
+    assert trainer.avatar.bounding_radius == trainer.cfg.tracing.bounding_radius
+    generator = torch.Generator().manual_seed(3)
+    rb, cond, rays = trainer._batch(generator)
+    out = trainer.renderer(rays, cond)
+    inside = out.hit[0] & rb.mask
+    assert inside.sum() > 20
+
+    def terms(label):
+        rb.extras["semantic"] = torch.full_like(rb.extras["semantic"], label)
+        return {k: float(v.detach()) for k, v in trainer.losses(rb, out, torch.Generator().manual_seed(4), cond).items()}
+
+    skin, hair, cloth = terms(sem.SKIN), terms(sem.HAIR), terms(sem.CLOTH)
+    assert skin["flame_distance"] > 0 and hair["flame_distance"] == 0 and cloth["flame_distance"] == 0
+    # traced points on the template's skin lie within the clearance: hair pixels there are pushed out
+    assert hair["hair_clearance"] > 0 and skin["hair_clearance"] == 0
+    # hair and cloth get other E, P, W targets than the template's skin
+    assert hair["flame"] != skin["flame"] and cloth["flame"] != skin["flame"]
+    del rb.extras["semantic"]  # no classes: every hit inside the mask is skin
+    plain = trainer.losses(rb, out, torch.Generator().manual_seed(4), cond)
+    assert float(plain["flame_distance"].detach()) == pytest.approx(skin["flame_distance"], rel=1e-5)
+    assert "hair_clearance" not in plain
