@@ -54,7 +54,7 @@ class TrainConfig:
     lr_half_life: int = 3000
     """steps after which the learning rate has halved (exponential decay)"""
     mask_weight: float = 2.0
-    """lambda_M of Eq. 14 (the authors' release: 100; see --mask-weight-beyond)"""
+    """lambda_M of Eq. 14"""
     mask_weight_beyond: float = 10.0
     """with semantic maps: lambda_M for the rays of hair, clothing and other pixels, beyond the template's
     silhouette, which grow from this term. 12-minute runs on a volume subject, 10 on every ray: whole-mask

@@ -358,10 +358,8 @@ class Trainer:
             total = total + cfg.eikonal_weight * terms["eikonal"] * point_share
             fields = self.avatar.deformer.point_fields(pts) if self.uses_flame_loss and cfg.volume_w_weight > 0 else {}
             if "W" in fields:  # deformers with canonical skinning weights
-                gt, near = self.pseudo_gt(pts)
-                # with classes, far from the template the weights are the hair's and clothing's to learn
-                keep = near if semantic is not None else torch.ones_like(near)
-                terms["volume_w"] = ((fields["W"] - gt["W"]) ** 2).sum(-1)[keep].sum() / max(len(pts), 1)
+                gt, _ = self.pseudo_gt(pts)
+                terms["volume_w"] = ((fields["W"] - gt["W"]) ** 2).sum(-1).mean()
                 total = total + cfg.volume_w_weight * terms["volume_w"] * point_share
         return terms, total
 
