@@ -37,7 +37,7 @@ from .logger import ScalarLogger
 from ..methods import METHODS, build_avatar, make_renderer
 from .pseudo_gt import NearestVertexLookup, class_targets
 from ..data import semantics as sem
-from ..data.camera import frustum_radius
+from ..data.camera import frustum_radius, intrinsics_matrix
 from .template_init import initialise_from_template, parameter_groups
 from ..morphable.template_surface import TemplateSurface
 from .validation import save_validation_image
@@ -166,7 +166,6 @@ class Trainer:
         """frustum_radius of the training cameras, 5 % spare (data/camera.py)."""
         seq = split.sequences[0]
         H, W = self.dataset.output_size(0)
-        from ..data.camera import intrinsics_matrix
         mats = torch.tensor(np.stack([seq.frames[f].world_mat for s, f in split.items if s == 0]), dtype=torch.float64)
         K = intrinsics_matrix(torch.tensor(np.asarray(seq.intrinsics), dtype=torch.float64), (H, W))
         return 1.05 * frustum_radius(mats, K, H, W, self.cfg.tracing.bounding_center)
