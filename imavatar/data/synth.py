@@ -91,15 +91,15 @@ def _write_ply(path: Path, vertices: np.ndarray, faces: np.ndarray) -> None:
     path.write_bytes(mesh.export(file_type="ply", encoding="binary"))
 
 
-def labelled_faces(faces: np.ndarray, labels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """A face-wise label mesh: faces [F, 3] and vertex labels [V] -> the faces (their corners repeat per
-    face, [F, 3] of vertex ids) and one colour per corner [3F, 3] holding the face's class / 255 in red,
-    so a label never blends across a face (a face takes the class most of its corners have)."""
+def face_label_colors(faces: np.ndarray, labels: np.ndarray) -> np.ndarray:
+    """Faces [F, 3] and vertex labels [V] -> one colour per face corner [3F, 3] holding the face's class / 255
+    in red, for a mesh whose corners are unshared (vertices faces.ravel()), so a label never blends across a
+    face (a face takes the class most of its corners have)."""
     corner = labels[faces]  # [F, 3]
     face_label = np.where(corner[:, 1] == corner[:, 2], corner[:, 1], corner[:, 0])
     colors = np.zeros((faces.size, 3), np.float32)
     colors[:, 0] = np.repeat(face_label, 3) / 255.0
-    return faces, colors
+    return colors
 
 
 def render_sequence(seq_dir: Path, head, expression: np.ndarray, pose: np.ndarray,
@@ -113,7 +113,8 @@ def render_sequence(seq_dir: Path, head, expression: np.ndarray, pose: np.ndarra
     K = intrinsics_matrix(torch.from_numpy(intrinsics), S)
     faces = head.faces.numpy()
     colors = head.colors.numpy()
-    label_faces, label_colors = labelled_faces(faces, subject_labels(head))  # the true classes
+    label_colors = face_label_colors(faces, subject_labels(head))  # the true classes
+    corners, corner_faces = faces.ravel(), np.arange(faces.size).reshape(-1, 3)  # the unshared label mesh
     mags = magnitudes(expression, pose)
     frames: list[Frame] = []
     bar = tqdm(total=n, desc=f"rendering {seq_dir.name}", disable=not progress, leave=False)
@@ -132,8 +133,7 @@ def render_sequence(seq_dir: Path, head, expression: np.ndarray, pose: np.ndarra
             io.write_png(seq_dir / "image" / f"{k}.png", io.to_uint8(r.rgb))
             io.write_png(seq_dir / "mask" / f"{k}.png", r.mask.astype(np.uint8) * 255)
             io.write_png(seq_dir / "normal" / f"{k}.png", io.encode_normals(r.normal, r.mask))
-            label, covered = rasterizer.render_flat(verts[b][label_faces.ravel()],
-                                                    np.arange(label_faces.size).reshape(-1, 3), label_colors,
+            label, covered = rasterizer.render_flat(verts[b][corners], corner_faces, label_colors,
                                                     world_mat.numpy(), K.numpy())
             classes = np.where(r.mask & covered, np.rint(label[..., 0] * 255), sem.BACKGROUND).astype(np.uint8)
             sem.write_semantic(seq_dir / sem.FOLDER / f"{k}.png", classes)
