@@ -1,24 +1,33 @@
-# Two commands on a fresh machine: `make demo` and `make test`.
+# `make demo` and `make test` on a fresh machine; `make avatar VIDEO=me.mp4` for your own video.
 PY := .venv/bin/python
 export MALLOC_MMAP_THRESHOLD_ := 4294967296
 export MALLOC_TRIM_THRESHOLD_ := 68719476736
 
-.PHONY: setup demo test bench clean
+.PHONY: setup demo avatar test bench clean
 
-.venv/.installed: pyproject.toml scripts/setup.sh
+# the core and the preprocess environment; stops with one line if either fails
+.venv/.installed: pyproject.toml scripts/setup.sh scripts/setup_preprocess.sh scripts/debian.sh
 	bash scripts/setup.sh
+
+# what only the tests need: pytest, Xvfb, Chromium and the npm packages of the browser tests
+.venv/.test-installed: .venv/.installed scripts/setup_test.sh scripts/setup_web.sh
+	bash scripts/setup_test.sh
 
 setup: .venv/.installed
 
 demo: setup
 	$(PY) -m imavatar demo $(DEMO_ARGS)
 
+avatar: setup
+	@test -n "$(VIDEO)" || { echo "usage: make avatar VIDEO=me.mp4 [AVATAR_ARGS='--minutes 30 --out runs/me']" >&2; exit 2; }
+	$(PY) -m imavatar avatar "$(VIDEO)" $(AVATAR_ARGS)
+
 # pytest exits 5 when it collects no test: that fails the target, as it should
-test: setup
+test: .venv/.test-installed
 	$(PY) -m pytest $(PYTEST_ARGS)
 
 bench: setup
 	$(PY) benchmarks/bench_tracer.py
 
 clean:
-	rm -rf .venv build *.egg-info
+	rm -rf .venv .venv-preprocess build *.egg-info

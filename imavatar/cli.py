@@ -21,11 +21,13 @@ def _command_modules():
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="imavatar", description="Implicit morphable head avatars from videos.")
+    # no abbreviated flags: `train --res` must never mean --resume, and a flag added later changes no old line
+    parser = argparse.ArgumentParser(prog="imavatar", description="Implicit morphable head avatars from videos.",
+                                     allow_abbrev=False)
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
     for name, module in _command_modules():
-        p = sub.add_parser(name, help=module.HELP, description=module.HELP)
+        p = sub.add_parser(name, help=module.HELP, description=module.HELP, allow_abbrev=False)
         module.add_arguments(p)
         p.set_defaults(_run=module.run)
     return parser

@@ -1,32 +1,23 @@
 #!/usr/bin/env bash
-# Creates .venv/ in the repo root and installs everything the project needs:
-# Debian packages (as root, only what is missing), the CPU build of torch, then the project.
-set -euo pipefail
+# `make setup`: .venv/ (the CPU build of torch, then the project) and .venv-preprocess/ (the face detector of
+# `imavatar preprocess`), with the Debian libraries of headless OpenGL. Any failure stops here with one line,
+# and .venv/.installed is written only when everything is in place, so the next `make` tries again.
+set -uo pipefail
 cd "$(dirname "$0")/.."
 
-DEB_PACKAGES="xvfb xauth xdotool imagemagick libegl1 libgl1 libegl-mesa0 libgl1-mesa-dri"
-missing=""
-for p in $DEB_PACKAGES; do
-  dpkg -s "$p" >/dev/null 2>&1 || missing="$missing $p"
-done
-if [ -n "$missing" ]; then
-  if [ "$(id -u)" = "0" ]; then
-    echo "installing Debian packages:$missing"
-    apt-get update -qq
-    DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $missing >/dev/null
-  else
-    echo "warning: missing Debian packages:$missing (run as root to install them)" >&2
-  fi
-fi
+fail() { echo "setup failed: $*" >&2; exit 1; }
+# shellcheck source=scripts/debian.sh
+source scripts/debian.sh
+need_debian "libegl1 libgl1 libegl-mesa0 libgl1-mesa-dri" || fail "Debian packages for headless OpenGL (EGL, Mesa) are missing; run as root or install them"
 
 PY=${PYTHON:-python3}
-[ -x .venv/bin/python ] || "$PY" -m venv .venv
-# the pinned CPU wheel first, so no dependency can pull a CUDA build of torch
+[ -x .venv/bin/python ] || "$PY" -m venv .venv || fail "'$PY -m venv .venv' did not work (install python3-venv)"
+# The pinned wheel first, so no dependency can pull a CUDA build of torch. It is a CPU build; for a GPU,
+# replace it yourself in .venv with the CUDA build of torch 2.13.0 (`--device cuda` then uses it).
 .venv/bin/python -c "import torch, sys; sys.exit(0 if torch.__version__.startswith('2.13.0') else 1)" 2>/dev/null \
-  || .venv/bin/pip install -q torch==2.13.0
-.venv/bin/pip install -q -e ".[test,video]"
-# the browser and glTF-validator used by the export tests (Debian chromium, npm packages)
-bash scripts/setup_web.sh || echo "warning: web test dependencies (chromium, npm packages) not installed; the browser tests will skip" >&2
+  || .venv/bin/pip install -q torch==2.13.0 || fail "pip could not install torch==2.13.0 into .venv"
+.venv/bin/pip install -q -e ".[video]" || fail "pip could not install the project into .venv (pip install -e '.[video]')"
+.venv/bin/python -c "import torch; print('torch', torch.__version__, '(CUDA build)' if torch.version.cuda else '(CPU build)')"
 # mediapipe wants numpy < 2: it lives in its own environment, used by `imavatar preprocess`
-bash scripts/setup_preprocess.sh || echo "warning: mediapipe (.venv-preprocess) not installed; the preprocess detection tests will skip" >&2
+bash scripts/setup_preprocess.sh || fail "mediapipe could not be installed into .venv-preprocess (scripts/setup_preprocess.sh)"
 touch .venv/.installed

@@ -10,7 +10,8 @@ if [ ! -x /usr/bin/chromium ]; then
     apt-get update -qq
     DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium >/dev/null
   else
-    echo "warning: /usr/bin/chromium is missing (run as root to install it)" >&2
+    echo "error: /usr/bin/chromium is missing (run as root to install it)" >&2
+    exit 1
   fi
 fi
 

@@ -13,7 +13,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 
 _MORPHABLE_CORE = ["imavatar.morphable." + m for m in
-                   ("spec", "lbs", "params", "head", "flame", "safe_pickle", "subdivide")]
+                   ("spec", "lbs", "params", "named", "head", "flame", "safe_pickle", "subdivide")]
 _VIEWER = ["viewer." + m for m in (
     "params", "camera", "geometry", "shading", "sequence", "distribution", "reference_raster", "source", "render_worker",
     "checkpoint", "gpu_renderer", "implicit", "output", "headless", "ui", "window", "app", "__main__")]

@@ -8,7 +8,7 @@ from imavatar.errors import ImavatarError
 
 DESCRIPTION = """View and drive a head avatar: a checkpoint from `imavatar train`, or the ground-truth
 morphable head itself (builtin:K, a FLAME model with --flame, or a head spec .npz).
-Parameter names for --set: expr0..expr49, head_/neck_/jaw_/eye_l_/eye_r_/eyes_ + pitch/yaw/roll
+Parameter names for --set: {names}
 (radians, axis-angle components about x/y/z). --camera yaw,pitch,dist is in degrees, degrees, units."""
 
 
@@ -24,11 +24,12 @@ def _size(text: str) -> tuple[int, int]:
 
 def build_parser() -> argparse.ArgumentParser:
     from imavatar.commands._options import add_trust_option
+    from imavatar.morphable.named import NAMES_SUMMARY
 
     from .gpu_renderer import IMPLICIT_CHANNELS, VIEWS
 
-    p = argparse.ArgumentParser(prog="imavatar-view", description=DESCRIPTION,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = argparse.ArgumentParser(prog="imavatar-view", description=DESCRIPTION.format(names=NAMES_SUMMARY),
+                                formatter_class=argparse.RawDescriptionHelpFormatter, allow_abbrev=False)
     p.add_argument("src", nargs="?", default=None,
                    help="checkpoint path, builtin:K, FLAME .pkl/.npz or head spec .npz (default builtin:0)")
     p.add_argument("--flame", metavar="PKL", help="view the ground-truth head of this FLAME model")

@@ -1,7 +1,7 @@
 """Headless surface: the Renderer on an EGL context, frames read back to PNG/mp4.
 
   one state          --set ... [--camera y,p,d] --view V --out shot.png
-  a script           --script states.json --out DIR    (DIR/0001.png, ...)
+  a script           --script states.json --out DIR    (DIR/00001.png, ...)
   a sequence         --sequence flame_params.json --out DIR | video.mp4
 A script is a JSON list of objects; each entry starts from the command line's state
 and sets named parameters (expr0, jaw_pitch, ...), optionally "expression" [50],

@@ -1,13 +1,7 @@
 """Slider state: the 50 expression coefficients and the 15 pose values, by name.
 
-Names (used by `--set`, scripts, the UI and the status file):
-  expr0 .. expr49                      expression coefficients
-  <joint>_pitch / _yaw / _roll         axis-angle components about x / y / z of a joint,
-                                       joint in head (FLAME's global), neck, jaw, eye_l, eye_r
-  eyes_pitch / eyes_yaw / eyes_roll    both eyes at once (reads the left eye)
-For a rotation about one axis the components are exactly Euler angles (radians); jaw
-opening is a positive jaw_pitch. Values pass through unchanged to the head's pose vector,
-so a sequence's pose round-trips exactly through the sliders.
+The names (used by `--set`, scripts, the UI and the status file) are the library's:
+imavatar.morphable.named, which every `imavatar` command with `--set` shares.
 """
 from __future__ import annotations
 
@@ -17,16 +11,12 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from imavatar.errors import ImavatarError
-from imavatar.morphable import EXPRESSION_NAMES, JOINT_NAMES, N_EXPR, N_POSE
-from imavatar.morphable.params import parse_float
+from imavatar.morphable import EXPRESSION_NAMES, N_EXPR, N_POSE
+from imavatar.morphable.named import (EXPR_NAMES, PARAM_NAMES, POSE_NAMES, check_name, get_value, parse_sets,
+                                      set_value, valid_names_text)
 
-AXES = ("pitch", "yaw", "roll")  # x, y, z
-JOINT_ALIASES = {"head": "global", "neck": "neck", "jaw": "jaw", "eye_l": "eye_l", "eye_r": "eye_r"}
-EXPR_NAMES = tuple(f"expr{k}" for k in range(N_EXPR))
-POSE_NAMES = tuple(f"{alias}_{axis}" for alias in JOINT_ALIASES for axis in AXES)
-EYES_NAMES = tuple(f"eyes_{axis}" for axis in AXES)
-PARAM_NAMES = EXPR_NAMES + POSE_NAMES + EYES_NAMES
-
+__all__ = ["AvatarState", "EXPR_NAMES", "PARAM_NAMES", "POSE_NAMES", "apply_sets", "check_name", "expression_labels",
+           "parse_sets", "random_expression", "slider_range", "state_from_entry", "valid_names_text"]
 
 
 def expression_labels(head_name: str) -> tuple[str, ...]:
@@ -49,25 +39,6 @@ JAW_NON_PITCH_RANGE = (-0.3, 0.3)
 EXTRAPOLATION_FACTOR = 2.0  # slider half-width = this x the training range's half-width
 
 
-def valid_names_text() -> str:
-    """A compact list of every valid parameter name, for error messages."""
-    return "expr0..expr49, " + ", ".join(POSE_NAMES + EYES_NAMES)
-
-
-def _pose_slots(name: str) -> list[int]:
-    """Indices into the pose vector [15] written by a pose/eyes parameter name."""
-    joint, _, axis = name.rpartition("_")
-    a = AXES.index(axis)
-    if joint == "eyes":
-        return [3 * JOINT_NAMES.index("eye_l") + a, 3 * JOINT_NAMES.index("eye_r") + a]
-    return [3 * JOINT_NAMES.index(JOINT_ALIASES[joint]) + a]
-
-
-def check_name(name: str, where: str = "--set") -> None:
-    if name not in PARAM_NAMES:
-        raise ImavatarError(f"{where}: unknown parameter '{name}'; valid names: {valid_names_text()}")
-
-
 @dataclass
 class AvatarState:
     """What the sliders show: expression [50] and pose [15] (float32)."""
@@ -87,36 +58,13 @@ class AvatarState:
         return self.expression.tobytes() + self.pose.tobytes()
 
     def get(self, name: str) -> float:
-        check_name(name, "parameter")
-        if name in EXPR_NAMES:
-            return float(self.expression[int(name[4:])])
-        return float(self.pose[_pose_slots(name)[0]])
+        return get_value(self.expression, self.pose, name)
 
     def set(self, name: str, value: float) -> None:
-        check_name(name, "parameter")
-        if name in EXPR_NAMES:
-            self.expression[int(name[4:])] = value
-        else:
-            self.pose[_pose_slots(name)] = value
+        set_value(self.expression, self.pose, name, value)
 
     def values(self) -> dict[str, float]:
         return {n: self.get(n) for n in EXPR_NAMES + POSE_NAMES}
-
-
-def parse_value(text: str, name: str, where: str = "--set") -> float:
-    return parse_float(text, f"{where} {name}")
-
-
-def parse_sets(items: list[str] | None) -> list[tuple[str, float]]:
-    """['expr0=2.5', 'jaw_pitch=0.35'] -> [(name, value)], with clear errors."""
-    out = []
-    for item in items or []:
-        if "=" not in item:
-            raise ImavatarError(f"--set: expected NAME=VALUE, got '{item}'; valid names: {valid_names_text()}")
-        name, text = (s.strip() for s in item.split("=", 1))
-        check_name(name)
-        out.append((name, parse_value(text, name)))
-    return out
 
 
 def apply_sets(state: AvatarState, sets: list[tuple[str, float]]) -> AvatarState:

@@ -84,36 +84,22 @@ def _evaluate(args, ckpt, data, out, device):
 
 
 def _meshes(avatar, device, out) -> None:
-    from imavatar.extract.avatar_mesh import bake_mesh, canonical_mesh, posed_trimesh
     from imavatar.morphable.params import parse_expression, parse_pose
 
+    from ._stages import write_meshes
+
     print("[4/5] meshes")
-    baked = bake_mesh(avatar, canonical_mesh(avatar, 128))
     smile = avatar.condition(parse_expression(["0=2.0", "1=1.5"])[None].to(device),
                              parse_pose(["jaw=0.3,0,0"])[None].to(device))
-    posed_trimesh(avatar, baked, avatar.canonical_condition()).export(out / "mesh_canonical.ply")
-    posed_trimesh(avatar, baked, smile).export(out / "mesh_expression.ply")
-    print(f"      {out / 'mesh_canonical.ply'}, {out / 'mesh_expression.ply'} ({len(baked.faces)} faces)")
+    write_meshes(avatar, out, {"canonical": avatar.canonical_condition(), "expression": smile})
 
 
 def _viewer(args, ckpt, out) -> int:
-    import os
-    import subprocess
-    import sys
+    from ._stages import open_viewer, screenshot
 
     print("[5/5] viewer screenshot")
-    view = [sys.executable, "-m", "viewer"]
-    shot = out / "viewer.png"
-    cmd = view + [str(ckpt), "--headless", "--view", "side", "--set", "expr0=2.0", "--set", "jaw_pitch=0.3",
-                  "--size", "1024x512", "--out", str(shot)]
-    result = subprocess.run(cmd, capture_output=True, text=True)
-    if result.returncode != 0:
-        print(f"      viewer screenshot failed: {result.stderr.strip().splitlines()[-1:]}")
+    if not screenshot(ckpt, out / "viewer.png", ["--set", "expr0=2.0", "--set", "jaw_pitch=0.3"]):
         return 1
-    print(f"      {shot}")
-    if os.environ.get("DISPLAY") and not args.no_viewer:
-        print("opening the viewer (close the window to finish)")
-        subprocess.run(view + [str(ckpt)])
-    else:
-        print(f"no display: open the viewer later with  imavatar-view {ckpt}")
+    print(f"      {out / 'viewer.png'}")
+    open_viewer(ckpt, not args.no_viewer)
     return 0

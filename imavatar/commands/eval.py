@@ -21,8 +21,8 @@ def add_arguments(parser) -> None:
     parser.add_argument("--data", required=True, help="dataset folder")
     parser.add_argument("--split", default="test", help="sequence folder to evaluate (default test)")
     parser.add_argument("--out", required=True, help="metrics JSON path (a markdown table is written beside it)")
-    parser.add_argument("--res", type=int, help="render resolution (default: the training resolution; "
-                                                "for a head, the data's)")
+    parser.add_argument("--res", type=int, help="image size of the renders in pixels (default: the training "
+                                                "resolution; for a head, the data's)")
     parser.add_argument("--tracer", default="fast", choices=["fast", "dense"])
     parser.add_argument("--mesh-res", type=int, default=128,
                         help="marching-cubes grid of the extracted meshes the chamfer distance compares (default 128)")

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 from dataclasses import replace
 
-from ._options import add_config_arguments, add_trust_option, config_from_args
+from ._options import MESH_RES_WHY, add_config_arguments, add_deprecated_alias, add_trust_option, config_from_args
 
 HELP = "export the avatar as an animatable glTF (.glb): skeleton, expression morph targets, colours"
 
@@ -13,6 +13,7 @@ def add_arguments(parser) -> None:
     parser.add_argument("--out", required=True, help="the .glb file; a .rig.json sidecar is written beside it")
     from imavatar.export.pipeline import ExportOptions
     add_config_arguments(parser, ExportOptions(), skip=("device", "progress", "trust"))
+    add_deprecated_alias(parser, "--res", "--mesh-res", MESH_RES_WHY)
     parser.add_argument("--device", default="auto")
     add_trust_option(parser)
 

@@ -4,6 +4,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from ._options import add_legacy_param_flags, add_set_option, param_sets
+
 HELP = "write a posed morphable head (built-in subject, your FLAME model or a dataset's fitted head) as .ply, .obj or .glb"
 FORMATS = (".ply", ".obj", ".glb")
 
@@ -15,12 +17,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     src.add_argument("--flame", default=None, metavar="PATH", help="your FLAME model (generic_model.pkl or .npz)")
     src.add_argument("--data", default=None, metavar="DIR",
                      help="the head a dataset records (its subject and fitted shape_params), as training builds it")
-    parser.add_argument("--expression", action="append", default=[], metavar="INDEX=VALUE",
-                        help="set expression coefficient INDEX (0-49); repeat for several")
-    parser.add_argument("--pose", action="append", default=[], metavar="JOINT=X,Y,Z",
-                        help="axis-angle of a joint (global, neck, jaw, eye_l, eye_r); repeat for several")
+    add_set_option(parser, "set an expression coefficient or pose component by name, e.g. expr0=2.5 jaw_pitch=0.3")
+    add_legacy_param_flags(parser)
     parser.add_argument("--canonical-pose", action="store_true",
-                        help="start from IMAvatar's canonical pose (jaw opened 0.2 rad) instead of FLAME's rest pose")
+                        help="start from IMAvatar's canonical pose (jaw opened 0.2 rad) instead of FLAME's rest pose; "
+                             "--set jaw_pitch overrides its jaw")
     parser.add_argument("--no-scale", action="store_true", help="write FLAME units (metres) instead of the x4 scale")
     parser.add_argument("--out", required=True, metavar="PATH", help="output mesh: .ply, .obj or .glb")
 
@@ -31,14 +32,15 @@ def run(args: argparse.Namespace) -> int:
     import trimesh
 
     from ..errors import ImavatarError
-    from ..morphable import FLAME_SCALE, MorphableHead, canonical_pose, parse_expression, parse_pose
+    from ..morphable import FLAME_SCALE, N_EXPR, N_POSE, MorphableHead, canonical_pose
+    from ..morphable.named import with_sets
     from ..morphable.subject import resolve_subject
 
     out = Path(args.out)
     if out.suffix.lower() not in FORMATS:
         raise ImavatarError(f"--out {out}: expected a file ending in {', '.join(FORMATS)}")
-    expression = parse_expression(args.expression)
-    pose = parse_pose(args.pose, canonical_pose() if args.canonical_pose else None)
+    pose = canonical_pose() if args.canonical_pose else torch.zeros(N_POSE)
+    expression, pose = with_sets(torch.zeros(N_EXPR), pose, param_sets(args))
     if args.data is not None:
         from ..data.locate import open_split
         from ..train.trainer import training_subject

@@ -95,8 +95,9 @@ def run(args) -> int:
     for path in s["previews"]:
         print(f"  preview: {path}")
     if args.flame:
-        print(f"  train with: imavatar train --data {args.out} --out RUN --flame {args.flame}  (applies the fitted shape_params)")
+        print(f"  train with: imavatar train --data {args.out} --out RUN --minutes 20 --flame {args.flame}  "
+              "(applies the fitted shape_params)")
     elif subject == SPACE_SUBJECT:
         print(f"  fitted head: imavatar head --data {args.out} --out head.ply; train with: imavatar train --data "
-              f"{args.out} --out RUN  (the dataset records {SPACE_SUBJECT} and its shape_params)")
+              f"{args.out} --out RUN --minutes 20  (the dataset records {SPACE_SUBJECT} and its shape_params)")
     return 0

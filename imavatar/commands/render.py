@@ -1,7 +1,7 @@
 """imavatar render: implicit renders of an avatar driven by a parameter sequence."""
 from __future__ import annotations
 
-from ._options import add_trust_option
+from ._options import add_set_option, add_trust_option
 
 HELP = "render RGB and normal images for a sequence of expression/pose parameters (any subject's json)"
 
@@ -13,7 +13,8 @@ def add_arguments(parser) -> None:
     parser.add_argument("--split", default="test")
     parser.add_argument("--out", required=True, help="output folder (rgb/, normal/)")
     parser.add_argument("--video", help="also write an mp4 (needs imageio-ffmpeg)")
-    parser.add_argument("--res", type=int, help="resolution (default: the training resolution)")
+    parser.add_argument("--res", type=int, help="image size in pixels (square; default: the training resolution)")
+    add_set_option(parser, "override a parameter by name in every frame of the sequence, e.g. jaw_pitch=0.3")
     parser.add_argument("--own-camera", action="store_true",
                         help="use the avatar's default camera instead of the sequence's cameras")
     parser.add_argument("--tracer", default="fast", choices=["fast", "dense"],
@@ -35,11 +36,13 @@ def run(args) -> int:
     from imavatar.data.locate import open_split
     from imavatar.errors import ImavatarError
     from imavatar.methods import make_renderer
+    from imavatar.morphable.named import parse_sets, with_sets
     from imavatar.render.renderer import render_image
     from imavatar.train.model_io import load_trained_avatar, resolve_device
     from imavatar.train.validation import normals_to_rgb, to_uint8
     from imavatar.video_writer import VideoWriter
 
+    sets = parse_sets(args.set)  # before loading anything: a typo fails fast
     device = resolve_device(args.device)
     trained = load_trained_avatar(args.checkpoint, trust=args.trust_checkpoint, device=device)
     avatar = trained.avatar
@@ -62,7 +65,8 @@ def run(args) -> int:
         else:
             world_mat = torch.as_tensor(fr.world_mat, dtype=torch.float32)
             K = intrinsics_matrix(torch.as_tensor(seq.intrinsics, dtype=torch.float32), res)
-        cond = avatar.condition(torch.as_tensor(fr.expression)[None].to(device), torch.as_tensor(fr.pose)[None].to(device))
+        expression, pose = with_sets(fr.expression, fr.pose, sets)
+        cond = avatar.condition(expression[None].to(device), pose[None].to(device))
         img = render_image(avatar, cond, world_mat, K, res, res, renderer=renderer)
         rgb = to_uint8(img["rgb"])
         Image.fromarray(rgb).save(out / "rgb" / f"{i + 1:05d}.png")

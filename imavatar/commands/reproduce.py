@@ -3,10 +3,10 @@ from __future__ import annotations
 
 import argparse
 
-from ._options import add_config_arguments, config_from_args
+from ._options import GRID_WHY, add_config_arguments, add_deprecated_alias, config_from_args
 
 RENAME = {"minutes": "minutes_per_run", "iters": "iters_per_run", "resolution": "res",
-          "eval_mesh_resolution": "eval_mesh_res"}
+          "eval_mesh_resolution": "eval_mesh_res", "train.tracing.mesh_resolution": "mesh_res"}
 HELP = "train every method on synthetic subjects with one budget; write the paper's table, plot and grid"
 
 
@@ -18,6 +18,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     add_config_arguments(parser, defaults(), RENAME, skip=("subjects", "methods", "device", "train.method",
                                                             "train.resolution"))
+    add_deprecated_alias(parser, "--mesh-resolution", "--mesh-res", GRID_WHY)
 
 
 def defaults():

@@ -3,7 +3,9 @@ from __future__ import annotations
 
 import argparse
 
-from ._options import add_config_arguments, add_trust_option, config_from_args
+from ._next_steps import print_next_commands
+from ._options import (GRID_WHY, RES_WHY, TRAIN_RENAME, add_config_arguments, add_deprecated_alias,
+                       add_trust_option, config_from_args)
 
 HELP = "train an implicit morphable avatar on a dataset (DIR/train)"
 
@@ -21,7 +23,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     add_trust_option(parser)
     from imavatar.train.config import TrainConfig
-    add_config_arguments(parser, TrainConfig())
+    add_config_arguments(parser, TrainConfig(), rename=TRAIN_RENAME)
+    add_deprecated_alias(parser, "--resolution", "--res", RES_WHY)
+    add_deprecated_alias(parser, "--mesh-resolution", "--mesh-res", GRID_WHY)
 
 
 def run(args) -> int:
@@ -47,5 +51,8 @@ def run(args) -> int:
     finally:
         trainer.close()
     print(f"step {trainer.step}: loss {scalars.get('total', float('nan')):.4f}, "
-          f"psnr {scalars.get('psnr', float('nan')):.2f} dB; checkpoint {trainer.ckpt_path}")
+          f"psnr {scalars.get('psnr', float('nan')):.2f} dB (batch), {trainer.val_psnr:.2f} dB on the validation "
+          f"frame; checkpoint {trainer.ckpt_path}")
+    if trainer.dist.is_main:
+        print_next_commands(args.out, args.data)
     return 0

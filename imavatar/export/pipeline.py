@@ -18,7 +18,7 @@ from .uv import bake_texture, unwrap
 
 @dataclass
 class ExportOptions:
-    res: int = 256
+    mesh_res: int = 256
     """marching-cubes grid resolution (checkpoints)"""
     expressions: int = N_EXPR
     """number of expression morph targets"""
@@ -40,8 +40,8 @@ class ExportOptions:
         if not 0 <= self.expressions <= N_EXPR:
             raise ImavatarError(f"--expressions {self.expressions}: expected 0..{N_EXPR}")
         check_choices(self)
-        if self.res < 8:
-            raise ImavatarError(f"--res {self.res}: expected a grid resolution of at least 8")
+        if self.mesh_res < 8:
+            raise ImavatarError(f"--mesh-res {self.mesh_res}: expected a grid resolution of at least 8")
         if not 8 <= self.texture_size <= 8192:
             raise ImavatarError(f"--texture-size {self.texture_size}: expected 8..8192")
 
@@ -94,7 +94,7 @@ def checkpoint_source(src: str, opts: ExportOptions):
     if getattr(avatar, "per_condition_geometry", False):
         raise ImavatarError(f"{src}: a {trained.method} avatar's expressions live in a conditioned field, which "
                             "glTF morph targets cannot hold; use `imavatar mesh` for per-frame meshes")
-    mesh = canonical_mesh(avatar, opts.res, progress=opts.progress)
+    mesh = canonical_mesh(avatar, opts.mesh_res, progress=opts.progress)
     if opts.decimate:
         v, f = decimate_to(np.asarray(mesh.vertices), np.asarray(mesh.faces), opts.decimate)
         pos, _, _ = closest_surface_points(np.asarray(mesh.vertices), np.asarray(mesh.faces), v)

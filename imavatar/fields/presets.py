@@ -153,7 +153,7 @@ def cpu() -> FieldsConfig:
     return FieldsConfig(
         name="cpu",
         # 4 frequencies, not 6: within a CPU budget the canonical surface stays smoother
-        # (test normal error 35 vs 42 degrees after 4 minutes, benchmarks/README.md)
+        # (test normal error 35 vs 42 degrees after 4 minutes, docs/design-notes.md)
         geometry=GeometryConfig(n_layers=4, hidden=128, feature_dim=32, n_freqs=4),
         deformation=DeformationConfig(n_layers=3, hidden=64),
         # 8 frequencies, not 6: pupils, brows and lip edges are a few pixels wide. With the sdf's template
@@ -162,7 +162,7 @@ def cpu() -> FieldsConfig:
         # test split 27.1 against 24.6 dB
         # shaded (albedo x a learned spherical-harmonics light of the normal): 1500 steps on the detailed
         # demo subject, test split 27.5 against 26.7 dB and 6.4 against 6.6 deg, training frames 31.3
-        # against 30.3 dB (benchmarks/README.md)
+        # against 30.3 dB (docs/design-notes.md)
         texture=TextureConfig(n_layers=3, hidden=128, n_freqs=8, shading="sh"),
     )
 

@@ -13,7 +13,7 @@ grids of their own and the field is their minimum at query time, so the crease w
 the skin stays sharp: untrained 5.55 deg, the eyelid margins' normals no longer blended over a
 cell. Optionally (`smooth`) the template is Loop-subdivided before the bake, so the field has the
 smooth normals the template's renders show rather than its facets' (with both and the deformation
-prior sampled on the surface, untrained 5.31 deg; benchmarks/README.md). Optionally (`gradient`
+prior sampled on the surface, untrained 5.31 deg; docs/design-notes.md). Optionally (`gradient`
 'node') the field's derivative is the trilinear blend of the grid's node gradients rather than the
 derivative of the trilinear blend, which jumps at every cell face (untrained 5.11 deg; on the plain
 head's rest pose 1.74 against 3.36). Optionally (`face`) the inner face (the box of the brow, eye,

@@ -59,7 +59,7 @@ class TrainConfig:
     """with semantic maps: lambda_M for the rays of hair, clothing and other pixels, beyond the template's
     silhouette, which grow from this term. 12-minute runs on a volume subject, 10 on every ray: whole-mask
     PSNR 17.0 against 15.2 dB at 2, silhouette IoU 0.950 against 0.923, but the demo's face lost 0.2 dB and
-    0.3 deg; skin and background rays keep --mask-weight (benchmarks/README.md)"""
+    0.3 deg; skin and background rays keep --mask-weight (docs/design-notes.md)"""
     mask_alpha: float = 50.0
     """occupancy = sigmoid(-alpha * sdf) in the mask loss"""
     flame_weight: float = 1.0
@@ -125,12 +125,12 @@ class TrainConfig:
     template_sdf_parts: bool = True
     """'prior' sdf start: the template's small parts (the eyeballs) on finer grids of their own
     (untrained 5.55 against 5.91 deg test normal error on the demo subject; trained, see
-    benchmarks/README.md)"""
+    docs/design-notes.md)"""
     sdf_residual_on_parts: bool = False
     """'prior' sdf start (with --template-sdf-parts): the learned residual acts on the small parts too (the
     eyeballs and the lids round them). Off (default) it fades out over their boxes: there the images show
     the gaze, an iris moving over a rigid ball, which a canonical residual cannot hold, and it carved rings
-    round the eyes instead (test normal error 4.41 against 5.02 deg on the demo subject; benchmarks/README.md)"""
+    round the eyes instead (test normal error 4.41 against 5.02 deg on the demo subject; docs/design-notes.md)"""
     template_sdf_smooth: int = 2
     """'prior' sdf start: Loop subdivision levels of the template before the bake, so the start has
     smooth normals rather than the facets' (fields/template_sdf.py)"""
@@ -144,7 +144,7 @@ class TrainConfig:
     mouth's inside) on a grid of its own whose cell is this fraction of the main grid's, replacing the
     main grid there: the lips' contact and the eyelids are thinner than a 128^3 cell (untrained test
     normal error 4.38 against 5.11 deg on the detailed demo subject, 2.26 against 2.52 on the plain
-    head; 0 = none; benchmarks/README.md)"""
+    head; 0 = none; docs/design-notes.md)"""
     init_geometry_steps: int = 600
     """Adam steps of the template fit of the sdf ('fit' only; 3-minute runs: 21.4 dB test face PSNR
     after 600 steps against 19.8 after 200)"""
@@ -224,7 +224,7 @@ class TrainConfig:
         if self.template_prior_resolution < 2:
             raise ImavatarError(f"--template-prior-resolution must be >= 2, got {self.template_prior_resolution}")
         if self.resolution < 0:
-            raise ImavatarError(f"--resolution must be >= 1 (or 0 for the dataset's), got {self.resolution}")
+            raise ImavatarError(f"--res must be >= 1 (or 0 for the dataset's), got {self.resolution}")
         if not 0 <= self.template_sdf_smooth <= 3:  # each level has 4x the faces: 3 is ~440k on the built-in head
             raise ImavatarError(f"--template-sdf-smooth must be 0-3 Loop levels, got {self.template_sdf_smooth}")
         if not 0 <= self.template_sdf_face <= 1:

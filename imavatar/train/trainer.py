@@ -9,6 +9,7 @@ fast path's coarse mesh), so a resumed run ends where an uninterrupted one would
 """
 from __future__ import annotations
 
+import math
 import os
 import time
 from dataclasses import replace
@@ -19,6 +20,7 @@ import torch
 from tqdm import tqdm
 
 from ..data.dataset import FrameDataset
+from ..data.format import JSON_NAME
 from ..data.locate import open_split, subject_of
 from ..data.ray_sampling import RayBatch, sample_rays
 from ..errors import ImavatarError
@@ -70,6 +72,7 @@ class Trainer:
         self.device = torch.device(device)
         self.dist = DistContext.from_env(self.device)
         self.progress = progress and self.dist.is_main
+        self._val_item, self.val_psnr = None, float("nan")  # validation frame (loaded on first use), its PSNR
         progress = self.progress
         state = None
         if resume:
@@ -413,13 +416,15 @@ class Trainer:
                 scalars["step_s"] = time.perf_counter() - t0
                 scalars["lr"] = self.learning_rate()
                 self.elapsed = base_elapsed + time.perf_counter() - start
+                if self.step % cfg.val_every == 0:
+                    self.validate()
+                    scalars["val_psnr"] = self.val_psnr
                 if self.logger is not None:
                     self.logger.log(self.step, scalars)
                 bar.update(1)
                 bar.set_postfix(loss=f"{scalars['total']:.4f}", psnr=f"{scalars['psnr']:.1f}",
+                                val=f"{self.val_psnr:.1f}" if math.isfinite(self.val_psnr) else "-",
                                 iou=f"{scalars['hit_iou']:.2f}", s_step=f"{scalars['step_s']:.2f}")
-                if self.step % cfg.val_every == 0:
-                    self.validate()
                 if self.step % cfg.ckpt_every == 0:
                     self.save()
                     if self.dist.is_main:
@@ -433,6 +438,7 @@ class Trainer:
         bar.close()
         self.save()
         self.validate()
+        scalars["val_psnr"] = self.val_psnr
         if self.logger is not None:
             self.logger.flush()  # run() may be called again (e.g. train, evaluate, train on)
         return scalars
@@ -444,17 +450,36 @@ class Trainer:
             self.logger = None
 
     def validate(self) -> Path | None:
-        """RGB | normals | GT of the first training frame, as RUN/val/step_<step>.png (rank 0)."""
+        """Prediction | normals | GT of the validation frame (`_validation_frame`) as RUN/val/step_<step>.png
+        (rank 0); its PSNR over the mask goes to the progress bar and the scalar log as val_psnr."""
         if not self.dist.is_main:
             return None
-        item = self.dataset[0]
-        idx = torch.tensor([0], device=self.device)
-        pose, world_mat, latent = self.codes.apply(idx, item["pose"][None].to(self.device),
-                                                   item["world_mat"][None].to(self.device))
-        cond = self.avatar.condition(item["expression"][None].to(self.device), pose, latent)
+        item, held_out = self._validation_frame()
+        expression, pose = item["expression"][None].to(self.device), item["pose"][None].to(self.device)
+        world_mat = item["world_mat"][None].to(self.device)
+        if held_out:  # a frame training never saw has no per-frame codes: evaluation's condition
+            cond = self.avatar.condition(expression, pose)
+        else:
+            idx = torch.tensor([0], device=self.device)
+            pose, world_mat, latent = self.codes.apply(idx, pose, world_mat)
+            cond = self.avatar.condition(expression, pose, latent)
         path = self.run_dir / "val" / f"step_{self.step:07d}.png"
-        save_validation_image(self.avatar, self.renderer, cond, world_mat[0], item, path)
+        self.val_psnr = save_validation_image(self.avatar, self.renderer, cond, world_mat[0], item, path)
         return path
+
+    def _validation_frame(self) -> tuple[dict, bool]:
+        """The middle frame of the dataset's test split at the training resolution (held out, so its PSNR
+        says how the avatar generalises), or the first training frame when the data has no test split."""
+        if self._val_item is None:
+            self._val_item = (self.dataset[0], False)
+            if (Path(self.data_dir) / "test" / JSON_NAME).is_file():  # not a lone sequence folder
+                try:
+                    test = FrameDataset(open_split(self.data_dir, "test"), resolution=self.cfg.resolution,
+                                        cache=False, load_extras=False, load_semantic=False)
+                    self._val_item = (test[len(test) // 2], True)
+                except ImavatarError as err:  # a broken test split must not stop training
+                    tqdm.write(f"validation on the first training frame: {err}")
+        return self._val_item
 
 
 def _slice_rays(rb: RayBatch, part: slice) -> RayBatch:

@@ -23,7 +23,7 @@ def test_reproduce_tiny_grid_writes_table_plot_grid_and_skips_finished_runs(tmp_
     out = tmp_path / "repro"
     argv = ["reproduce", "--subjects", "builtin:0..0", "--iters-per-run", "2", "--out", str(out),
             "--methods", "imavatar,cnet", "--res", "24", "--train-frames", "4", "--test-frames", "2",
-            "--eval-frames", "1", "--rays", "96", "--mesh-resolution", "24", "--eval-mesh-res", "24",
+            "--eval-frames", "1", "--rays", "96", "--mesh-res", "24", "--eval-mesh-res", "24",
             "--init", "sphere", "--device", "cpu", "--quiet"]
     assert main(argv) == 0
     table = json.loads((out / "table.json").read_text())

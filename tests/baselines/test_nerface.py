@@ -15,7 +15,7 @@ from imavatar.train.config import TrainConfig
 from imavatar.train.model_io import load_trained_avatar
 from imavatar.train.trainer import Trainer
 
-TINY = ["--resolution", "32", "--rays", "128", "--val-every", "1000", "--ckpt-every", "1000", "--lr", "1e-3"]
+TINY = ["--res", "32", "--rays", "128", "--val-every", "1000", "--ckpt-every", "1000", "--lr", "1e-3"]
 
 
 def tiny(**kw) -> TrainConfig:
@@ -169,7 +169,7 @@ def test_meshes_are_extracted_per_condition(trained, ckpt, tmp_path):
     other = geometry.posed(_turned(avatar, 0.0, [3.0, -2.0, 2.0]))
     assert other.vertices.shape != rest.vertices.shape or not np.allclose(other.vertices, rest.vertices)
     out = tmp_path / "smile.ply"
-    assert main(["mesh", str(ckpt), "--out", str(out), "--res", "24", "--expression", "0=2", "--device", "cpu"]) == 0
+    assert main(["mesh", str(ckpt), "--out", str(out), "--mesh-res", "24", "--set", "expr0=2", "--device", "cpu"]) == 0
     assert len(trimesh.load(out).faces) > 50
 
 
@@ -213,7 +213,7 @@ def test_viewer_implicit_view_and_labelled_rigid_mesh_view(ckpt):
 
 @pytest.mark.gl
 def test_export_refuses_with_one_clear_line(ckpt, tmp_path, capsys):
-    assert main(["export", str(ckpt), "--out", str(tmp_path / "a.glb"), "--res", "16", "--device", "cpu"]) == 2
+    assert main(["export", str(ckpt), "--out", str(tmp_path / "a.glb"), "--mesh-res", "16", "--device", "cpu"]) == 2
     err = capsys.readouterr().err.strip()
     assert "\n" not in err and "nerface" in err and "morph targets" in err
     assert not (tmp_path / "a.glb").exists()

@@ -94,6 +94,15 @@ def make_checkpoint(path: Path, spec: HeadSpec, sparse: bool = True, seed: int =
     return path
 
 
+def write_flame_params(path, expr: np.ndarray, pose: np.ndarray) -> None:
+    """A flame_params.json of these frames (no images: what export --animation and mesh --frame read)."""
+    frames = [{"file_path": f"./image/{i + 1}", "world_mat": np.c_[np.eye(3), [0, 0, -4]].tolist(),
+               "expression": e.tolist(), "pose": p.tolist(), "bbox": [-0.5, -0.5, 0.5, 0.5],
+               "flame_keypoints": np.zeros((68, 2)).tolist()} for i, (e, p) in enumerate(zip(expr, pose))]
+    path.write_text(json.dumps({"frames": frames, "intrinsics": [-1.5, 1.5, 0.5, 0.5],
+                                "shape_params": [0.0] * 100}))
+
+
 @pytest.fixture(scope="session")
 def checkpoint(tmp_path_factory, head_spec) -> Path:
     return make_checkpoint(tmp_path_factory.mktemp("run") / "ckpt.pt", head_spec)

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 import torch
 import trimesh
-from export_helpers import Glb, make_checkpoint
+from export_helpers import Glb, make_checkpoint, write_flame_params
 from scipy.spatial.transform import Rotation
 
 from imavatar.cli import main
@@ -121,15 +121,15 @@ def test_head_export_matches_flame(tmp_path, head_spec, head_npz):
 
 
 def test_checkpoint_export_matches_mesh_command(tmp_path, checkpoint):
-    glb, side = export(checkpoint, tmp_path / "ckpt.glb", "--res", "32", "--device", "cpu")
+    glb, side = export(checkpoint, tmp_path / "ckpt.glb", "--mesh-res", "32", "--device", "cpu")
     assert side["bind_pose"] == "canonical" and side["skin"]["max_dropped_weight"] < 1e-12
     for seed in (0, 1):
         expr, pose = params(seed)
         ply = tmp_path / f"mesh{seed}.ply"
-        args = ["mesh", str(checkpoint), "--out", str(ply), "--res", "32", "--device", "cpu"]
-        args += [f"--expression={k}={float(expr[k])!r}" for k in range(50)]
-        args += [f"--pose={n}={','.join(repr(float(x)) for x in pose[3 * j:3 * j + 3])}"
-                 for j, n in enumerate(side["joints"])]
+        args = ["mesh", str(checkpoint), "--out", str(ply), "--mesh-res", "32", "--device", "cpu"]
+        args += [f"--set=expr{k}={float(expr[k])!r}" for k in range(50)]
+        args += [f"--set={'head' if n == 'global' else n}_{axis}={float(pose[3 * j + a])!r}"
+                 for j, n in enumerate(side["joints"]) for a, axis in enumerate(("pitch", "yaw", "roll"))]
         assert main(args) == 0
         ref = np.asarray(trimesh.load(ply, process=False).vertices, np.float64)
         mine = gltf_posed(glb, side, expr.astype(np.float32), pose.astype(np.float32)) * UNIT
@@ -146,7 +146,7 @@ def test_four_influences_cost_at_most_the_dropped_weight(tmp_path, head_spec):
     from imavatar.train.model_io import load_trained_avatar
 
     ckpt = make_checkpoint(tmp_path / "dense.pt", head_spec, sparse=False, seed=1)
-    glb, side = export(ckpt, tmp_path / "dense.glb", "--res", "24", "--device", "cpu")
+    glb, side = export(ckpt, tmp_path / "dense.glb", "--mesh-res", "24", "--device", "cpu")
     avatar = load_trained_avatar(ckpt).avatar
     baked = bake_mesh(avatar, canonical_mesh(avatar, 24, progress=False))
     W = baked.fields["W"].double().numpy()
@@ -176,14 +176,6 @@ def test_expression_subset_and_no_correctives(tmp_path, head_spec, head_npz):
     pose = np.zeros(15)
     pose[:3] = [0.1, -0.2, 0.05]  # only the global joint turns: no pose feature, no corrective
     assert relative_error(gltf_posed(glb, side, expr, pose) * UNIT, head_reference(head_spec, expr, pose)) < TOL
-
-
-def write_flame_params(path, expr: np.ndarray, pose: np.ndarray) -> None:
-    frames = [{"file_path": f"./image/{i + 1}", "world_mat": np.c_[np.eye(3), [0, 0, -4]].tolist(),
-               "expression": e.tolist(), "pose": p.tolist(), "bbox": [-0.5, -0.5, 0.5, 0.5],
-               "flame_keypoints": np.zeros((68, 2)).tolist()} for i, (e, p) in enumerate(zip(expr, pose))]
-    path.write_text(json.dumps({"frames": frames, "intrinsics": [-1.5, 1.5, 0.5, 0.5],
-                                "shape_params": [0.0] * 100}))
 
 
 def test_animation_keys_reproduce_the_sequence(tmp_path, head_spec, head_npz):

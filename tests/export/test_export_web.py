@@ -36,7 +36,7 @@ def test_validator_reports_no_errors(tmp_path, head_npz, checkpoint):
     write_flame_params(tmp_path / "flame_params.json", np.ones((2, 50)) * 0.5, np.full((2, 15), 0.1))
     export(head_npz, tmp_path / "anim.glb", "--animation", str(tmp_path / "flame_params.json"))
     export(head_npz, tmp_path / "uv.glb", "--texture", "uv", "--texture-size", "64", "--decimate", "600")
-    export(checkpoint, tmp_path / "ckpt.glb", "--res", "24", "--device", "cpu", "--pose-correctives", "none",
+    export(checkpoint, tmp_path / "ckpt.glb", "--mesh-res", "24", "--device", "cpu", "--pose-correctives", "none",
            "--texture", "uv", "--texture-size", "32")
     for name in ("anim.glb", "uv.glb", "ckpt.glb"):
         report = validate(tmp_path / name)

@@ -78,7 +78,7 @@ def test_sphere_initialised_model_gives_a_watertight_mesh(tiny_dataset, tmp_path
     trainer.run(iters=1)
     out = tmp_path / "mesh.ply"
     res = subprocess.run([sys.executable, "-m", "imavatar", "mesh", str(tmp_path / "run" / "ckpt.pt"), "--out", str(out),
-                          "--res", "48", "--expression", "0=2", "--device", "cpu"], capture_output=True, text=True)
+                          "--mesh-res", "48", "--set", "expr0=2", "--device", "cpu"], capture_output=True, text=True)
     assert res.returncode == 0, res.stderr
     mesh = trimesh.load(out, process=False)
     assert mesh.is_watertight and len(mesh.faces) > 100
@@ -112,7 +112,7 @@ def test_full_disk_during_training_stops_with_one_line_and_keeps_the_checkpoint(
     from imavatar.cli import main
 
     run = tmp_path / "run"
-    argv = ["train", "--data", str(tiny_dataset), "--out", str(run), "--iters", "2", "--resolution", "32", "--rays", "128",
+    argv = ["train", "--data", str(tiny_dataset), "--out", str(run), "--iters", "2", "--res", "32", "--rays", "128",
             "--init", "sphere", "--quiet"]
     assert main(argv) == 0
     before = (run / "ckpt.pt").read_bytes()
@@ -141,7 +141,7 @@ def test_trained_checkpoints_open_weights_only_and_old_ones_when_trusted(tiny_da
     old = tmp_path / "old" / "ckpt.pt"
     old.parent.mkdir()
     _as_version_1(tmp_path / "run" / "ckpt.pt", old)
-    mesh = ["mesh", str(old), "--out", str(tmp_path / "m.ply"), "--res", "32"]
+    mesh = ["mesh", str(old), "--out", str(tmp_path / "m.ply"), "--mesh-res", "32"]
     assert main(mesh) == 2
     assert "--trust-checkpoint" in capsys.readouterr().err
     assert main(mesh + ["--trust-checkpoint"]) == 0 and (tmp_path / "m.ply").is_file()
