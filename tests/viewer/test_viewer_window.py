@@ -110,7 +110,7 @@ def test_window_slider_screenshot_and_headless_parity(display, tmp_path, spec_fi
         # screenshot button -> PNG of the view, equal to what the window shows
         sx0, sy0, sx1, sy1 = moved["rects"]["screenshot"]
         shot_status = None
-        for _ in range(3):  # a click was lost once in CI (a clean machine, ~8 fps); a user clicks again
+        for _ in range(5):  # clicks get lost on a loaded machine (once in CI, ~8 fps); a user clicks again
             _xdo(env, "mousemove", "--window", wid, int((sx0 + sx1) / 2), int((sy0 + sy1) / 2))
             _frames_pass(status)  # the button is hovered before it is pressed
             _xdo(env, "mousedown", "1")  # a human-speed click: press and release in different frames
@@ -121,7 +121,7 @@ def test_window_slider_screenshot_and_headless_parity(display, tmp_path, spec_fi
                 break
             except AssertionError:
                 continue
-        assert shot_status is not None, "the screenshot button did not answer three clicks"
+        assert shot_status is not None, "the screenshot button did not answer five clicks"
         shot = np.asarray(Image.open(shot_status["last_screenshot"]).convert("RGB"))
         assert shot.shape == (H, moved["view_size"][0], 3)
         np.testing.assert_array_equal(_screen(env)[:H, PANEL_WIDTH:W], shot)
