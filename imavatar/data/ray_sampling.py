@@ -1,4 +1,5 @@
-"""Rays of a frame: a training batch (half uniform, half inside the face bbox) or every pixel.
+"""Rays of a frame: a training batch (half uniform, half inside the face bbox, optionally a share drawn from a
+grid of weighted cells) or every pixel.
 
 Works on one item of FrameDataset (unbatched tensors). Pixel centres sit at
 integer + 0.5 (docs/conventions.md); rays come from camera.pixel_rays.
@@ -83,11 +84,38 @@ def gather_rays(item: dict, pixel_index: Tensor) -> RayBatch:
     )
 
 
-def sample_rays(item: dict, n_rays: int, generator: torch.Generator | None = None) -> RayBatch:
-    """A training batch of n_rays rays of one frame (half uniform, half inside its keypoint bbox)."""
+def tile_of(pixel_index: Tensor, H: int, W: int, tiles: int) -> Tensor:
+    """Row-major pixel indices [N] -> row-major cell indices [N] of a tiles x tiles grid over H x W."""
+    row, col = pixel_index // W, pixel_index % W
+    return (row * tiles // H) * tiles + col * tiles // W
+
+
+def sample_from_tiles(weights: Tensor, H: int, W: int, n: int, generator: torch.Generator | None = None) -> Tensor:
+    """n row-major pixel indices: cells drawn with probability proportional to weights [T, T] (with
+    replacement), then a pixel uniformly inside each drawn cell."""
+    T = weights.shape[0]
+    cells = torch.multinomial(weights.reshape(-1).double(), n, replacement=True, generator=generator)
+    r, c = cells // T, cells % T
+    # cell i holds the rows tile_of puts in it: ceil(i H / T) .. ceil((i + 1) H / T) - 1 (non-empty for T <= H)
+    r0, c0 = (r * H + T - 1) // T, (c * W + T - 1) // T
+    r1, c1 = ((r + 1) * H + T - 1) // T, ((c + 1) * W + T - 1) // T
+    u = torch.rand(n, generator=generator, dtype=torch.float64)
+    v = torch.rand(n, generator=generator, dtype=torch.float64)
+    rows = r0 + (u * (r1 - r0)).long().clamp_max(r1 - r0 - 1)
+    cols = c0 + (v * (c1 - c0)).long().clamp_max(c1 - c0 - 1)
+    return rows * W + cols
+
+
+def sample_rays(item: dict, n_rays: int, generator: torch.Generator | None = None,
+                tile_weights: Tensor | None = None, weighted: int = 0) -> RayBatch:
+    """A training batch of n_rays rays of one frame: `weighted` of them drawn from cells of a grid in proportion
+    to tile_weights [T, T] (sample_from_tiles), the rest half uniform, half inside its keypoint bbox."""
     H, W = item["mask"].shape
     where = f"frame {int(item['index'])} of sequence '{item.get('sequence', '?')}'"
-    return gather_rays(item, sample_pixel_indices(H, W, item["bbox"], n_rays, generator, where))
+    index = sample_pixel_indices(H, W, item["bbox"], n_rays - weighted, generator, where)
+    if weighted:
+        index = torch.cat([index, sample_from_tiles(tile_weights, H, W, weighted, generator)])
+    return gather_rays(item, index)
 
 
 def all_rays(item: dict) -> RayBatch:

@@ -19,7 +19,7 @@ LEGACY = {"init": "sphere", "flame_distance_weight": 0.0, "lr_warmup": 0, "defor
           "template_sdf_parts": False, "template_sdf_gradient": "cell",
           "template_sdf_face": 0.0, "eikonal_region": "cube", "sdf_residual_on_parts": True,
           "semantic_priors": False, "hair_clearance_weight": 0.0, "fit_bounds": False,
-          "rigid_w_weight": 0.0, "mask_weight_beyond": None}
+          "rigid_w_weight": 0.0, "mask_weight_beyond": None, "error_sampling": 0.0}
 DEFORMATION_INITS = ("prior", "distill")
 EIKONAL_REGIONS = ("template", "cube")
 GEOMETRY_INITS = ("prior", "fit")
@@ -39,6 +39,9 @@ class TrainConfig:
     so a finer image costs little more than loading it)"""
     rays: int = 2048
     """rays per training step (the authors' batch)"""
+    error_sampling: float = 0.0
+    """share of each step's rays drawn where the avatar is still wrong (a 16x16 map of the rays' errors shared by
+    all frames, train/error_tiles.py); the rest are half uniform, half in the face box"""
     lr: float = 5e-4
     """Adam learning rate (the paper uses 1e-4 over days; short CPU runs need more)"""
     lr_warmup: int = 100
@@ -252,6 +255,8 @@ class TrainConfig:
                                 f"{self.hair_clearance_weight} and {self.hair_clearance}")
         if self.grad_clip < 0:
             raise ImavatarError(f"--grad-clip must be >= 0 (0 = off), got {self.grad_clip}")
+        if not 0 <= self.error_sampling < 1:
+            raise ImavatarError(f"--error-sampling must be in [0, 1) (a share of the rays), got {self.error_sampling}")
         for name, value in (("table_lr_factor", self.table_lr_factor), ("shading_lr_factor", self.shading_lr_factor),
                             ("geometry_lr_factor", self.geometry_lr_factor),
                             ("sdf_residual_beta", self.sdf_residual_beta),

@@ -42,6 +42,7 @@ from ..data import semantics as sem
 from ..data.camera import frustum_radius, intrinsics_matrix
 from .template_init import initialise_from_template, parameter_groups
 from ..morphable.template_surface import TemplateSurface
+from .error_tiles import ErrorTiles, ray_errors
 from .validation import save_validation_image
 
 CKPT_NAME = "ckpt.pt"
@@ -73,6 +74,7 @@ class Trainer:
         self.dist = DistContext.from_env(self.device)
         self.progress = progress and self.dist.is_main
         self._val_item, self.val_psnr = None, float("nan")  # validation frame (loaded on first use), its PSNR
+        self.error_tiles = ErrorTiles()  # where the rays are still wrong (--error-sampling)
         progress = self.progress
         state = None
         if resume:
@@ -200,6 +202,7 @@ class Trainer:
             "train_params": self.train_params, "intrinsics": self.intrinsics, "fast_path": self.renderer.fast_state(),
             "guard": self.guard.state_dict(),
             "lr_scale": self.lr_scale, "elapsed": self.elapsed, "method": self.cfg.method,
+            "error_tiles": self.error_tiles.state_dict(),
         }
 
     def _load_state(self, state: dict) -> None:
@@ -215,6 +218,7 @@ class Trainer:
         self.guard.load_state_dict(state.get("guard", {}))
         self.lr_scale = float(state.get("lr_scale", 1.0))
         self.elapsed = float(state.get("elapsed", 0.0))
+        self.error_tiles.load_state_dict(state.get("error_tiles", {}))
 
     def save(self) -> None:
         """Rank 0 writes (atomically); the others wait so nobody reads a file being replaced."""
@@ -249,7 +253,9 @@ class Trainer:
     def _batch(self, generator: torch.Generator):
         idx = int(torch.randint(len(self.dataset), (1,), generator=generator))
         item = self.dataset[idx]
-        rb = _slice_rays(sample_rays(item, self.cfg.rays, generator), self.dist.shard(self.cfg.rays))
+        weighted = round(self.cfg.rays * self.cfg.error_sampling)
+        rb = _slice_rays(sample_rays(item, self.cfg.rays, generator, self.error_tiles.weights(), weighted),
+                         self.dist.shard(self.cfg.rays))
         dev = self.device
         pose, world_mat, latent = self.codes.apply(torch.tensor([idx], device=dev), item["pose"][None].to(dev),
                                                    item["world_mat"][None].to(dev))
@@ -375,6 +381,10 @@ class Trainer:
         # ranks see different rays: refresh the coarse mesh early only together
         self.renderer.mesh_stale = not self.dist.all_true(not self.renderer.mesh_stale)
         terms = self.losses(rb, out, generator, cond)
+        if self.cfg.error_sampling > 0:  # this rank's rays only: each rank's map follows what it sees
+            H, W = rays.image_size
+            self.error_tiles.update(rb.pixel_index, ray_errors(out.rgb[0], rb.rgb.to(self.device), out.hit[0],
+                                                               rb.mask.to(self.device)), H, W)
         self.optimizer.zero_grad(set_to_none=True)
         terms["total"].backward()
         params = self.trainable_parameters()

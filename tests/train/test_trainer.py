@@ -64,6 +64,19 @@ def test_resume_matches_an_uninterrupted_run(tiny_dataset, tmp_path):
     assert torch.allclose(params_of(straight), params_of(resumed), atol=1e-6)
 
 
+def test_error_sampling_learns_its_map_and_resumes_exactly(tiny_dataset, tmp_path):
+    straight = Trainer(tiny_dataset, tmp_path / "a", tiny_config(error_sampling=0.5), progress=False)
+    straight.run(iters=10)
+    error = straight.error_tiles.error
+    assert error.min() < 0.5 and error.max() == 1.0  # cells seen hold their error; unseen ones keep the start
+    part = Trainer(tiny_dataset, tmp_path / "b", tiny_config(error_sampling=0.5), progress=False)
+    part.run(iters=5)
+    resumed = Trainer(tiny_dataset, tmp_path / "b", resume=True, progress=False)
+    resumed.run(iters=10)  # the map comes back with the checkpoint, so the batches are the same
+    assert torch.equal(resumed.error_tiles.error, error)
+    assert torch.allclose(params_of(straight), params_of(resumed), atol=1e-6)
+
+
 def test_nan_steps_are_skipped_and_rolled_back(tiny_dataset, tmp_path, monkeypatch):
     monkeypatch.setenv("IMAVATAR_TEST_NAN_STEPS", "2,3,4,5,6,7")
     trainer = Trainer(tiny_dataset, tmp_path / "run", tiny_config(), progress=False)
