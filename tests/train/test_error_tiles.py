@@ -65,4 +65,3 @@ def test_update_blends_visited_cells_only_and_round_trips():
     fresh = ErrorTiles(tiles=3)
     fresh.load_state_dict(t.state_dict())  # another grid: starts afresh
     assert torch.equal(fresh.error, torch.ones(3, 3, dtype=torch.float64))
-
