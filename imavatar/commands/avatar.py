@@ -83,7 +83,9 @@ def _print_plan(args, out: Path) -> None:
     print(f"avatar of {args.video} in {out}: {train}; preprocessing "
           + ("already done" if done else f"about {PREPROCESS_S_PER_FRAME:g} s per video frame")
           + f"; evaluation, meshes and screenshot about {AFTER_TRAINING_S / 60:.0f} min")
-    if not args.iters:
+    if (out / "run" / "ckpt.pt").is_file():
+        print(f"      continuing the run in {out / 'run'}: what is left of the budget is printed when training starts")
+    elif not args.iters:
         eta = time.time() + args.minutes * 60 + AFTER_TRAINING_S
         print(f"      finished around {time.strftime('%H:%M', time.localtime(eta))} plus preprocessing "
               "(the time after it is printed once it is done); Ctrl-C stops, the same command continues")
