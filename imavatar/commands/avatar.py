@@ -65,10 +65,11 @@ def run(args) -> int:
         return 130
     trained = load_trained_avatar(ckpt, device)
     stages = _Stages(out / STATE, trained.step)
+    test_frame = _test_frame(data)  # the meshes and the screenshot show it
     stages.once("evaluate", lambda: _evaluate(args, ckpt, data, out), "[3/5] evaluation", [out / "metrics.json"])
-    stages.once("meshes", lambda: _meshes(args, trained, data, out, device), "[4/5] meshes",
+    stages.once("meshes", lambda: _meshes(args, trained, test_frame, out, device), "[4/5] meshes",
                 [out / "mesh_canonical.ply", out / "mesh_test_frame.ply"])
-    shot = stages.once("screenshot", lambda: _screenshot(ckpt, data, out, args), "[5/5] viewer screenshot",
+    shot = stages.once("screenshot", lambda: _screenshot(ckpt, test_frame, out, args), "[5/5] viewer screenshot",
                        [out / "viewer.png"])
     more = f"--iters {2 * args.iters}" if args.iters else f"--minutes {args.minutes + 10:g}"
     print_next_commands(out / "run", data, f"{program('imavatar')} avatar {shlex.quote(args.video)} --out "
@@ -86,9 +87,13 @@ def _print_plan(args, out: Path) -> None:
     if (out / "run" / "ckpt.pt").is_file():
         print(f"      continuing the run in {out / 'run'}: what is left of the budget is printed when training starts")
     elif not args.iters:
-        eta = time.time() + args.minutes * 60 + AFTER_TRAINING_S
-        print(f"      finished around {time.strftime('%H:%M', time.localtime(eta))} plus preprocessing "
+        print(f"      finished around {_finish_time(args)} plus preprocessing "
               "(the time after it is printed once it is done); Ctrl-C stops, the same command continues")
+
+
+def _finish_time(args) -> str:
+    """Wall-clock time (HH:MM) when a fresh run's training budget and the stages after it are done."""
+    return time.strftime("%H:%M", time.localtime(time.time() + args.minutes * 60 + AFTER_TRAINING_S))
 
 
 def _preprocess(args, video: Path, data: Path) -> Path:
@@ -108,8 +113,7 @@ def _preprocess(args, video: Path, data: Path) -> Path:
     seconds = time.perf_counter() - t0
     (data / DONE).write_text(json.dumps({"source": str(video), "res": args.res, "seconds": round(seconds, 1)}) + "\n")
     if not args.iters:
-        eta = time.time() + args.minutes * 60 + AFTER_TRAINING_S
-        print(f"      preprocessing took {seconds / 60:.1f} min; finished around {time.strftime('%H:%M', time.localtime(eta))}")
+        print(f"      preprocessing took {seconds / 60:.1f} min; finished around {_finish_time(args)}")
     return data
 
 
@@ -192,22 +196,22 @@ def _test_frame(data: Path):
     return torch.as_tensor(frame.expression, dtype=torch.float32), torch.as_tensor(frame.pose, dtype=torch.float32)
 
 
-def _meshes(args, trained, data: Path, out: Path, device) -> None:
+def _meshes(args, trained, test_frame: tuple, out: Path, device) -> None:
     from ._stages import write_meshes
 
     avatar = trained.avatar
-    expression, pose = _test_frame(data)
+    expression, pose = test_frame
     test = avatar.condition(expression[None].to(device), pose[None].to(device))
     write_meshes(avatar, out, {"canonical": avatar.canonical_condition(), "test_frame": test}, args.mesh_res)
 
 
-def _screenshot(ckpt: Path, data: Path, out: Path, args) -> bool:
+def _screenshot(ckpt: Path, test_frame: tuple, out: Path, args) -> bool:
     import json
     import shutil
 
     from ._stages import screenshot
 
-    expression, pose = _test_frame(data)
+    expression, pose = test_frame
     script = out / "viewer_state.json"
     script.write_text(json.dumps([{"expression": expression.tolist(), "pose": pose.tolist()}]) + "\n")
     frames = out / "viewer_frames"

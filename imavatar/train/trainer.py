@@ -254,7 +254,8 @@ class Trainer:
         idx = int(torch.randint(len(self.dataset), (1,), generator=generator))
         item = self.dataset[idx]
         weighted = round(self.cfg.rays * self.cfg.error_sampling)
-        rb = _slice_rays(sample_rays(item, self.cfg.rays, generator, self.error_tiles.weights(), weighted),
+        weights = self.error_tiles.weights() if weighted else None
+        rb = _slice_rays(sample_rays(item, self.cfg.rays, generator, weights, weighted),
                          self.dist.shard(self.cfg.rays))
         dev = self.device
         pose, world_mat, latent = self.codes.apply(torch.tensor([idx], device=dev), item["pose"][None].to(dev),
