@@ -7,7 +7,8 @@ the last refresh), rasterise triangle ids, and seed every ray from its mesh poin
   triangle; a root where the sdf rises along the ray (an exit) is rejected;
 - rays the refinement cannot settle, and mesh misses within `band_px` of the mesh
   silhouette: a short local march around the mesh depth with seeded
-  correspondences, secant refinement of a sign change, else their x_d*;
+  correspondences; a sign change is solved by one batched Broyden on the surface
+  constraints, seeded inside its bracket; rays without one get their x_d*;
 - other misses: one seeded correspondence at the depth of the nearest mesh point
   gives x_d* for the mask loss; frames where the mesh is not visible fall back to
   the point closest to the bounding-sphere centre.
@@ -30,7 +31,7 @@ from ..errors import ImavatarError
 from .coarse_mesh import CoarseMesh
 from .config import TracerConfig
 from .constraints import ray_basis, surface_constraints, surface_residual
-from .march import Marcher, MinTracker, TraceResult, finish_misses, sample_rays, secant_refine
+from .march import Marcher, MinTracker, Samples, TraceResult, finish_misses, sample_rays
 from .rays import Rays, sphere_intersection
 from .raycast import clamp_barycentric, ray_triangle
 
@@ -178,6 +179,9 @@ def trace_fast(avatar, cond, rays: Rays, mesh: CoarseMesh, rasterizer, cfg: Trac
     return out
 
 
+RAY_TOL = 1e-3  # scaled units (the head is ~0.64 wide): well under a pixel at 512 px
+
+
 @dataclass
 class _Job:
     """One fast trace: flattened rays [M], their frames and bounding-sphere interval, the result being filled."""
@@ -245,7 +249,8 @@ def _march_band(job: _Job, seeds: dict, J_inv0: Tensor, failed: Tensor) -> tuple
         entry = first & (lo <= t_near[rows])  # ... at the sphere entry: a hit there, as in trace_dense
         out.put(rows[entry], True, b.t[entry], b.x_d[entry], b.x_c[entry], b.sdf[entry], b.valid[entry])
         keep = ~first
-        s = secant_refine(march, rows[keep], a.take(keep), b.take(keep), cfg.secant_steps)
+        s = bracket_roots(job, rows[keep], a.take(keep), b.take(keep), seeds["J_w0"][rows[keep]],
+                          seeds["n_c0"][rows[keep]])
         out.put(rows[keep], True, s.t, s.x_d, s.x_c, s.sdf, s.valid)
         deep = rows[first & ~entry]
         if deep.numel():  # the window began inside the surface: uniform samples over the whole ray decide
@@ -254,9 +259,40 @@ def _march_band(job: _Job, seeds: dict, J_inv0: Tensor, failed: Tensor) -> tuple
             rows = deep[crossed]
             entry = b.t <= t_near[rows]
             out.put(rows[entry], True, b.t[entry], b.x_d[entry], b.x_c[entry], b.sdf[entry], b.valid[entry])
-            s = secant_refine(whole, rows[~entry], a.take(~entry), b.take(~entry), cfg.secant_steps)
-            out.put(rows[~entry], True, s.t, s.x_d, s.x_c, s.sdf, s.valid)
+            r = rows[~entry]
+            s = bracket_roots(job, r, a.take(~entry), b.take(~entry), seeds["J_w0"][r], seeds["n_c0"][r])
+            out.put(r, True, s.t, s.x_d, s.x_c, s.sdf, s.valid)
     return march, band
+
+
+def bracket_roots(job: _Job, rows: Tensor, a: Samples, b: Samples, J_w0: Tensor, n_c0: Tensor) -> Samples:
+    """The surface point inside brackets a (outside) .. b (inside) on rays `rows` [m].
+
+    One Broyden solve of the surface constraints F(x_c) = 0 for all rays together, seeded by
+    linear interpolation of the bracket's ends with the seed triangle's Jacobian (J_w0 [m, 3, 3],
+    n_c0 [m, 3]). Secant steps would each run a correspondence search on a few dozen rays, and
+    that per-call overhead dominated the band's cost. Where the solve does not converge inside
+    the bracket (about 10 % of the band), its iterate is kept if it lies inside the bracket,
+    within RAY_TOL of the ray and closer to the surface than b; otherwise b itself (the first
+    sample inside, a converged correspondence less than one window sample from the surface).
+    """
+    avatar, cond, o, d, frame, t_near, t_far, cfg, out, tracker = job.unpack()
+    if rows.numel() == 0:
+        return b
+    known = torch.isfinite(a.sdf) & a.valid
+    w = torch.where(known, a.sdf / (a.sdf - b.sdf).clamp_min(1e-12), torch.full_like(a.sdf, 0.5))
+    x_c0 = torch.where(known[:, None], a.x_c + w.clamp(0.0, 1.0)[:, None] * (b.x_c - a.x_c), b.x_c)
+    o, d, f = o[rows], d[rows], frame[rows]
+    x_c, conv = refine_surface(avatar, x_c0, f, cond, o, d, cfg, J_w0, n_c0)
+    x_d = avatar.deformer.forward_points(x_c, f, cond)
+    t = ((x_d - o) * d).sum(-1)
+    sdf = avatar.sdf_points(x_c, f, cond)
+    slack = 1e-4 * (b.t - a.t).abs() + 1e-7
+    inside = (t >= torch.minimum(a.t, b.t) - slack) & (t <= torch.maximum(a.t, b.t) + slack)
+    near = (x_d - o - t[:, None] * d).norm(dim=-1) < RAY_TOL
+    good = inside & (conv | (near & (sdf.abs() < b.sdf.abs())))
+    pick = lambda mine, theirs: torch.where(good.view(-1, *[1] * (mine.dim() - 1)), mine, theirs)  # noqa: E731
+    return Samples(pick(t, b.t), pick(x_d, b.x_d), pick(x_c, b.x_c), pick(sdf, b.sdf), pick(conv | good, b.valid))
 
 
 def _seed_other_misses(job: _Job, seeds: dict, march: Marcher, band: Tensor) -> None:

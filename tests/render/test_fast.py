@@ -137,3 +137,37 @@ def test_stale_mesh_still_traces_correctly_and_is_refreshed(camera, toy_head):
     assert tr.stats["refine_failed"] > 0.05 * tr.stats["mesh_hits"]
     r.trace(rays, cond)  # a training-time call (autograd on) refreshes the stale mesh first
     assert r.mesh is not old and r.trace(rays, cond).stats["refine_failed"] == 0
+
+
+def test_bracket_roots_solves_brackets_in_one_batch_and_keeps_b_where_it_cannot(toy_head):
+    from imavatar.render.fast import _Job, bracket_roots
+    from imavatar.render.march import Marcher, MinTracker, TraceResult
+    av = ImplicitAvatar(toy_head, preset("cpu"), geometry=SphereSDF(0.5, feature_dim=32))
+    cond = av.canonical_condition()
+    x = torch.tensor([0.0, 0.1, 0.25, 0.4])
+    o = torch.stack([x, torch.zeros(4), torch.full((4,), 3.0)], 1)
+    d = torch.tensor([[0.0, 0.0, -1.0]]).expand(4, 3).contiguous()
+    frame = torch.zeros(4, dtype=torch.long)
+    t_true = 3.0 - torch.sqrt(0.25 - x ** 2)  # the sphere's entry
+    rows = torch.arange(4)
+    march = Marcher(av, cond, o, d, frame, 1024)
+    a, b = march.eval(t_true - 0.03, rows), march.eval(t_true + 0.02, rows)
+    assert (a.sdf > 0).all() and (b.sdf < 0).all()
+    job = _Job(av, cond, o, d, frame, torch.zeros(4), torch.full((4,), 6.0), TracerConfig(),
+               TraceResult.empty(4, torch.float32, "cpu"), MinTracker(4, torch.float32, "cpu"))
+    J = torch.eye(3).expand(4, 3, 3).contiguous()  # the deformation is the identity here
+    s = bracket_roots(job, rows, a, b, J, torch.tensor([[0.0, 0.0, 1.0]]).expand(4, 3).contiguous())
+    torch.testing.assert_close(s.t, t_true, atol=1e-4, rtol=0)
+    assert s.valid.all() and s.sdf.abs().max() < 1e-4
+    torch.testing.assert_close(s.x_d, o + s.t[:, None] * d, atol=1e-4, rtol=0)
+    # a singular start Jacobian leaves Broyden at its seed: the regula-falsi point on the ray,
+    # nearer the surface than b, is kept ...
+    still = bracket_roots(job, rows, a, b, torch.zeros(4, 3, 3), torch.zeros(4, 3))
+    w = a.sdf / (a.sdf - b.sdf)
+    torch.testing.assert_close(still.t, a.t + w * (b.t - a.t), atol=1e-5, rtol=0)
+    assert (still.sdf.abs() < b.sdf.abs()).all() and still.valid.all()
+    # ... but a seed off the ray is not: b itself is
+    a.x_c[:, 1] += 0.05
+    off = bracket_roots(job, rows, a, b, torch.zeros(4, 3, 3), torch.zeros(4, 3))
+    torch.testing.assert_close(off.t, b.t)
+    torch.testing.assert_close(off.x_c, b.x_c)
