@@ -18,7 +18,7 @@ only the building blocks of render/march.py.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import torch
@@ -180,6 +180,9 @@ def trace_fast(avatar, cond, rays: Rays, mesh: CoarseMesh, rasterizer, cfg: Trac
 
 
 RAY_TOL = 1e-3  # scaled units (the head is ~0.64 wide): well under a pixel at 512 px
+# Broyden steps of a bracket solve: its seed is already the regula-falsi point, and each step
+# is a network call on a few dozen rays (1.37x the astronaut's trace with 12 steps, 1.88x with 6)
+BRACKET_STEPS = 6
 
 
 @dataclass
@@ -283,7 +286,7 @@ def bracket_roots(job: _Job, rows: Tensor, a: Samples, b: Samples, J_w0: Tensor,
     w = torch.where(known, a.sdf / (a.sdf - b.sdf).clamp_min(1e-12), torch.full_like(a.sdf, 0.5))
     x_c0 = torch.where(known[:, None], a.x_c + w.clamp(0.0, 1.0)[:, None] * (b.x_c - a.x_c), b.x_c)
     o, d, f = o[rows], d[rows], frame[rows]
-    x_c, conv = refine_surface(avatar, x_c0, f, cond, o, d, cfg, J_w0, n_c0)
+    x_c, conv = refine_surface(avatar, x_c0, f, cond, o, d, replace(cfg, newton_steps=BRACKET_STEPS), J_w0, n_c0)
     x_d = avatar.deformer.forward_points(x_c, f, cond)
     t = ((x_d - o) * d).sum(-1)
     sdf = avatar.sdf_points(x_c, f, cond)
