@@ -50,7 +50,7 @@ def check_hashgrid_options(n_levels: int, n_features: int, log2_table_size: int,
     ]
     for ok, message in checks:
         if not ok:
-            raise ImavatarError(f"geometry config: {message}")
+            raise ImavatarError(f"hash grid config: {message}")
 
 
 def level_weights(n_levels: int, coarse_levels: int, progress: float) -> Tensor:

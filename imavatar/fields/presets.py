@@ -112,6 +112,23 @@ class TextureConfig:
     """none: the MLP's output is the colour and it sees the deformed normal (Eq. 7); sh: it is an
     albedo, not given the normal, times a learned spherical-harmonics irradiance of the normal,
     so the images' shading can only be explained by the geometry"""
+    encoding: str = choice("frequency", ("frequency", "hashgrid"))
+    """input of the MLP for the canonical point: 'frequency' = PE(x) (Eq. 7); 'hashgrid' = [PE(x),
+    multiresolution hash features of x], whose fine levels can hold pores, lashes and strands that
+    a small MLP over PE(x) reaches only after many steps"""
+    hash_levels: int = 16
+    """hashgrid: number of resolution levels (all open from the start)"""
+    hash_features: int = 2
+    """hashgrid: features stored per grid vertex and level"""
+    hash_log2_size: int = 17
+    """hashgrid: log2 of the rows per hashed level (the surface is 2-D, so collisions stay rare)"""
+    hash_base_resolution: int = 16
+    """hashgrid: cells per axis of the coarsest level"""
+    hash_growth: float = 1.35
+    """hashgrid: resolution factor between levels (16 levels from 16: finest 1443 cells over 2.4 units,
+    about one 256 px pixel of a head that fills the frame)"""
+    hash_bound: float = 1.2
+    """hashgrid: the grids cover the cube [-bound, bound]^3 (scaled units; the tracer's bounding sphere)"""
 
 
 @dataclass
@@ -177,7 +194,16 @@ def cpu_hash() -> FieldsConfig:
     return base
 
 
-PRESETS = {"paper": paper, "cpu": cpu, "cpu-hash": cpu_hash}
+def cpu_tex() -> FieldsConfig:
+    """The cpu preset with a hash-grid texture: the albedo MLP also reads multiresolution hash features
+    of the canonical point (TextureConfig.encoding)."""
+    base = cpu()
+    base.name = "cpu-tex"
+    base.texture.encoding = "hashgrid"
+    return base
+
+
+PRESETS = {"paper": paper, "cpu": cpu, "cpu-hash": cpu_hash, "cpu-tex": cpu_tex}
 
 
 def preset(name: str, latent_dim: int = 0) -> FieldsConfig:

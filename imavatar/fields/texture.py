@@ -13,6 +13,7 @@ from torch import Tensor, nn
 
 from ..morphable.spec import N_EXPR
 from .encoding import PositionalEncoding
+from .hashgrid import HashGridEncoding
 from .mlp import apply_weight_norm, check_features, check_points
 from .presets import TextureConfig
 from .shading import SHShading
@@ -29,7 +30,12 @@ class TextureField(nn.Module):
         self.encoding = PositionalEncoding(3, cfg.n_freqs)
         self.bottleneck = nn.Linear(N_EXPR + N_JAW, cfg.bottleneck)
         self.shading = SHShading() if cfg.shading == "sh" else None
-        d = self.encoding.out_dim + (3 if self.shading is None else 0) + cfg.bottleneck + feature_dim
+        self.hashgrid = (HashGridEncoding(cfg.hash_levels, cfg.hash_features, cfg.hash_log2_size,
+                                          cfg.hash_base_resolution, cfg.hash_growth, cfg.hash_bound,
+                                          coarse_levels=cfg.hash_levels)
+                         if cfg.encoding == "hashgrid" else None)
+        d = (self.encoding.out_dim + (3 if self.shading is None else 0) + cfg.bottleneck + feature_dim
+             + (self.hashgrid.out_dim if self.hashgrid is not None else 0))
         layers = []
         for _ in range(cfg.n_layers):
             layers += [apply_weight_norm(nn.Linear(d, cfg.hidden), cfg.weight_norm), nn.ReLU()]
@@ -49,7 +55,12 @@ class TextureField(nn.Module):
         check_features(jaw_pose, n, N_JAW, "texture field", "jaw_pose")
         check_features(feature, n, self.feature_dim, "texture field", "feature")
         code = self.bottleneck(torch.cat([expression, jaw_pose], -1))
+        point = self.encoding(x) if self.hashgrid is None else torch.cat([self.encoding(x), self.hashgrid(x)], -1)
         if self.shading is None:
-            return torch.sigmoid(self.mlp(torch.cat([self.encoding(x), normal, code, feature], -1)))
-        albedo = torch.sigmoid(self.mlp(torch.cat([self.encoding(x), code, feature], -1)))
+            return torch.sigmoid(self.mlp(torch.cat([point, normal, code, feature], -1)))
+        albedo = torch.sigmoid(self.mlp(torch.cat([point, code, feature], -1)))
         return albedo * self.shading(normal) if lit else albedo
+
+    def table_parameters(self) -> list:
+        """The hash grid's feature tables (empty for 'frequency'): trained at the tables' larger rate."""
+        return list(self.hashgrid.parameters()) if self.hashgrid is not None else []

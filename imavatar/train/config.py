@@ -31,9 +31,9 @@ class TrainConfig:
     method: str = choice("imavatar", METHODS)
     """imavatar, imavatar-unsup (no FLAME loss, the paper's 'Ours-'), a deformation baseline (cnet, fwdskin,
     bmorph, dnet) or nerface (a volume-rendered radiance field)"""
-    preset: str = choice("cpu", PRESETS)
-    """network sizes: 'cpu' (small, for a laptop CPU), 'cpu-hash' (the same with a hash-grid geometry) or
-    'paper' (the paper's sizes)"""
+    preset: str = choice("cpu-tex", PRESETS)
+    """network sizes: 'cpu-tex' (small, for a laptop CPU, with a hash-grid texture), 'cpu' (the same with the
+    MLP texture of Eq. 7's inputs), 'cpu-hash' (cpu with a hash-grid geometry) or 'paper' (the paper's sizes)"""
     resolution: int = 0
     """training images are resized to this many pixels (0 = the dataset's own; rays per step are fixed,
     so a finer image costs little more than loading it)"""

@@ -143,7 +143,7 @@ def test_eikonal_points_lie_in_the_template_sdfs_box_or_the_bounding_cube(tiny_d
 def test_sphere_init_keeps_the_papers_start(tiny_dataset, tmp_path):
     trainer = Trainer(tiny_dataset, tmp_path / "run", tiny_config(init="sphere"), progress=False)
     torch.manual_seed(0)
-    fresh = build_avatar(trainer.spec, "cpu")
+    fresh = build_avatar(trainer.spec, trainer.cfg.preset)
     for a, b in zip(trainer.avatar.parameters(), fresh.parameters()):
         assert torch.equal(a, b)
     assert trainer.renderer.mesh is None  # nothing was traced or fitted yet
