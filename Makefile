@@ -6,7 +6,7 @@ export MALLOC_TRIM_THRESHOLD_ := 68719476736
 .PHONY: setup demo avatar test bench clean
 
 # the core and the preprocess environment; stops with one line if either fails
-.venv/.installed: pyproject.toml scripts/setup.sh scripts/setup_preprocess.sh scripts/debian.sh
+.venv/.installed: pyproject.toml scripts/setup.sh scripts/setup_preprocess.sh scripts/debian.sh scripts/setup_three.sh
 	bash scripts/setup.sh
 
 # what only the tests need: pytest, Xvfb, Chromium and the npm packages of the browser tests

@@ -20,4 +20,6 @@ PY=${PYTHON:-python3}
 .venv/bin/python -c "import torch; print('torch', torch.__version__, '(CUDA build)' if torch.version.cuda else '(CPU build)')"
 # mediapipe wants numpy < 2: it lives in its own environment, used by `imavatar preprocess`
 bash scripts/setup_preprocess.sh || fail "mediapipe could not be installed into .venv-preprocess (scripts/setup_preprocess.sh)"
+# three.js for `imavatar export --html` (optional: only the web page needs it, at export time)
+bash scripts/setup_three.sh || echo "setup: warning: three.js not installed (scripts/setup_three.sh); export --html needs it" >&2
 touch .venv/.installed

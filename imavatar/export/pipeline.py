@@ -1,37 +1,57 @@
-"""imavatar export, as a function: source -> rig -> (decimation, UV texture, animation) -> .glb + sidecar."""
+"""imavatar export, as a function: source -> rig (decimated) -> UV textures baked from the full surface
+-> (animation) -> .glb + sidecar, and the web page."""
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass, replace
+import os
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import torch
 
 from ..errors import ImavatarError, check_choices, choice
 from ..morphable.spec import JOINT_NAMES, N_EXPR, PARENTS
-from .decimate import closest_surface_points, decimate_to, interpolate
-from .gltf import Texture, build_gltf, encode_png, to_glb_bytes
-from .rig import POSE_FEATURE_JOINTS, ExportRig, rig_from_baked, rig_from_head, truncate_expressions
-from .uv import bake_texture, unwrap
+from .bake import MeshOnSurface, bake_maps
+from .gltf import Texture, build_gltf, encode_image, to_glb_bytes, unit_normals
+from .rig import POSE_FEATURE_JOINTS, ExportRig, truncate_expressions
+from .sources import Source, checkpoint_source, head_source
+from .tangents import vertex_tangents
+from .uv import unwrap
+
+WEB_FACES = 20000
 
 
 @dataclass
 class ExportOptions:
     mesh_res: int = 256
     """marching-cubes grid resolution (checkpoints)"""
+    faces: int = WEB_FACES
+    """decimate to about this many faces (a web page or game engine's size)"""
+    full: bool = False
+    """keep every face of the extracted mesh (or of the head's own mesh): no decimation, no normal map"""
     expressions: int = N_EXPR
     """number of expression morph targets"""
-    texture: str = choice("vertex", ("vertex", "uv"))
-    """vertex colours, or a UV texture (xatlas unwrap)"""
+    texture: str = choice("uv", ("uv", "vertex"))
+    """a UV texture (xatlas unwrap) baked from the full-resolution surface, or vertex colours"""
     texture_size: int = 1024
     """UV texture width and height"""
+    image_format: str = choice("jpeg", ("jpeg", "png"))
+    """the colour texture's encoding (the normal map is always PNG)"""
+    normal_map: bool = True
+    """a tangent-space normal map of the full-resolution surface, when the mesh is decimated and lit"""
+    material: str = choice("auto", ("auto", "lit", "unlit"))
+    """lit: an albedo the scene's lights shade (with the normal map); unlit: shading baked in; auto: lit unless
+    the avatar's texture is radiance (a texture field without shading)"""
+    quantize: bool = True
+    """morph targets as normalized SHORTs (KHR_mesh_quantization, 31 micrometre steps)"""
     pose_correctives: str = choice("morph", ("morph", "none"))
     """36 pose-corrective morph targets driven by the joint rotations (see the sidecar)"""
-    decimate: int | None = None
-    """decimate to about this many faces"""
     animation: str | None = None
     """flame_params.json (or its folder): adds keyframed morph weights and joint rotations at 25 fps"""
+    html: bool = False
+    """also write a self-contained web page with sliders beside the .glb (--out PAGE.html writes only the page)"""
+    three: str | None = None
+    """the npm package three (its folder) the page inlines; default: where scripts/setup_three.sh puts it"""
     device: str = "cpu"
     progress: bool = True
     trust: bool = False  # open checkpoints that need the full unpickler (--trust-checkpoint)
@@ -44,16 +64,21 @@ class ExportOptions:
             raise ImavatarError(f"--mesh-res {self.mesh_res}: expected a grid resolution of at least 8")
         if not 8 <= self.texture_size <= 8192:
             raise ImavatarError(f"--texture-size {self.texture_size}: expected 8..8192")
+        if self.faces < 4:
+            raise ImavatarError(f"--faces {self.faces}: expected a face count of at least 4")
 
 
 @dataclass
 class ExportResult:
-    glb: Path
-    sidecar: Path
+    glb: Path | None  # None when only a page was written
+    sidecar: Path | None
+    html: Path | None
     vertices: int
     faces: int
     targets: int
     max_dropped_weight: float
+    glb_bytes: int
+    texture: str  # e.g. "1024 px jpeg + normal map", "vertex colours"
 
 
 def is_builtin_source(src: str) -> bool:
@@ -65,64 +90,44 @@ def sidecar_path(glb: Path) -> Path:
     return glb.with_suffix(".rig.json")
 
 
-# ---------------------------------------------------------------------------- sources
-def head_source(src: str, opts: ExportOptions):
-    """builtin:K or a FLAME file -> (rig, colour sampler)"""
-    from ..morphable.head import MorphableHead
-    from ..morphable.subject import resolve_subject
-
-    head = MorphableHead(resolve_subject(src)).double()
-    rig = rig_from_head(head, src)
-    if opts.decimate:
-        v, f = decimate_to(rig.vertices, rig.faces, opts.decimate)
-        _, face, bary = closest_surface_points(rig.vertices, rig.faces, v)
-        rig = transfer(rig, face, bary, f)
-
-    def sampler(r: ExportRig):
-        return lambda face, bary: interpolate(r.colors, r.faces, face, bary)
-
-    return rig, sampler
+def write_atomic(path: Path, data: bytes) -> None:
+    """Readers never see half a file, and a failed write leaves the old one."""
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+        tmp.write_bytes(data)
+        os.replace(tmp, path)
+    except OSError as err:
+        raise ImavatarError(f"{path}: could not write the file ({err.strerror or err})") from None
 
 
-def checkpoint_source(src: str, opts: ExportOptions):
-    """ckpt.pt -> (rig, colour sampler evaluating the texture field at canonical points)"""
-    from ..extract.avatar_mesh import bake_mesh, canonical_mesh
-    from ..train.model_io import load_trained_avatar, resolve_device
-
-    trained = load_trained_avatar(src, resolve_device(opts.device), trust=opts.trust)
-    avatar = trained.avatar
-    if getattr(avatar, "per_condition_geometry", False):
-        raise ImavatarError(f"{src}: a {trained.method} avatar's expressions live in a conditioned field, which "
-                            "glTF morph targets cannot hold; use `imavatar mesh` for per-frame meshes")
-    mesh = canonical_mesh(avatar, opts.mesh_res, progress=opts.progress)
-    if opts.decimate:
-        v, f = decimate_to(np.asarray(mesh.vertices), np.asarray(mesh.faces), opts.decimate)
-        pos, _, _ = closest_surface_points(np.asarray(mesh.vertices), np.asarray(mesh.faces), v)
-        import trimesh
-        mesh = trimesh.Trimesh(pos, f, process=False)
-    baked = bake_mesh(avatar, mesh)
-    missing = [k for k in ("E", "P", "W") if k not in baked.fields]
-    if missing:
-        raise ImavatarError(f"{src}: the avatar's deformer has no {missing} fields; only IMAvatar's "
-                            "morphing deformer can be exported as blendshapes and skinning")
-    rig = rig_from_baked(avatar.head, baked.vertices, baked.faces, baked.fields, src)
-
-    def sampler(r: ExportRig):
-        def color_at(face, bary):
-            pts = torch.as_tensor(interpolate(r.canonical, r.faces, face, bary) * r.unit, dtype=avatar.dtype)
-            return avatar.bake(pts.to(avatar.device))["rgb"].clamp(0, 1).cpu().double().numpy()
-        return color_at
-
-    return rig, sampler
+def is_lit(opts: ExportOptions, source: Source) -> bool:
+    return opts.material == "lit" or (opts.material == "auto" and source.albedo)
 
 
-def transfer(rig: ExportRig, face: np.ndarray, bary: np.ndarray, new_faces: np.ndarray) -> ExportRig:
-    """The rig's per-vertex attributes at surface points (face [N], bary [N, 3]) -> a rig on them."""
-    f = rig.faces
-    at = lambda a: interpolate(a, f, face, bary)  # noqa: E731
-    W = at(rig.W)
-    return replace(rig, vertices=at(rig.vertices), faces=new_faces, E=at(rig.E), P=at(rig.P),
-                   W=W / W.sum(1, keepdims=True), colors=at(rig.colors), canonical=at(rig.canonical))
+def textured(rig: ExportRig, source: Source, opts: ExportOptions, lit: bool) -> tuple[ExportRig, np.ndarray, Texture]:
+    """UV-unwrap the export mesh and bake its textures from the full surface -> the rig on the split
+    vertices, their normals [V', 3] and the texture."""
+    normals = unit_normals(rig.vertices, rig.faces)  # before the seams split vertices: no lighting seams
+    vmap, faces, uv = unwrap(rig.vertices, rig.faces)
+    rig, normals = rig.subset(vmap, faces), normals[vmap]
+    tangents = vertex_tangents(rig.vertices, normals, uv, faces) if (
+        lit and source.decimated and opts.normal_map) else None
+    mesh = MeshOnSurface(rig.canonical, faces, uv, normals, tangents, on_fine=not source.decimated)
+    color, normal = bake_maps(mesh, source.fine, opts.texture_size, progress=opts.progress)
+    texture = Texture(encode_image(color, opts.image_format), uv,
+                      None if normal is None else encode_image(normal, "png"), tangents)
+    return rig, normals, texture
+
+
+def output_paths(out: Path, html: bool) -> tuple[Path | None, Path | None]:
+    """--out (and --html) -> the .glb to write (None: only a page) and the page (None: no page)."""
+    suffix = out.suffix.lower()
+    if suffix not in (".glb", ".html"):
+        raise ImavatarError(f"--out {out}: expected a .glb file (or a .html page)")
+    if suffix == ".html":
+        return None, out
+    return out, (out.with_suffix(".html") if html else None)
 
 
 # ---------------------------------------------------------------------------- export
@@ -131,32 +136,40 @@ def export_avatar(src: str, out: str | Path, opts: ExportOptions | None = None) 
 
     opts = opts or ExportOptions()
     opts.check()
-    out = Path(out)
-    if out.suffix.lower() != ".glb":
-        raise ImavatarError(f"--out {out}: expected a .glb file")
+    glb_path, html_path = output_paths(Path(out), opts.html)
     if not is_builtin_source(src) and not Path(src).is_file():
         raise ImavatarError(f"{src}: checkpoint not found (expected RUN/ckpt.pt or builtin:K)")
+    three = None
+    if html_path is not None:
+        from .web import find_three
+        three = find_three(opts.three)  # before the slow part: a missing three.js is one line, at once
     anim = read_flame_params(opts.animation) if opts.animation else None
-    rig, sampler = (head_source if is_builtin_source(src) else checkpoint_source)(src, opts)
-    rig = truncate_expressions(rig, opts.expressions)
-    texture = None
+    source = (head_source if is_builtin_source(src) else checkpoint_source)(src, opts)
+    rig = truncate_expressions(source.rig, opts.expressions)
+    lit = is_lit(opts, source)
+    texture, normals = None, None
     if opts.texture == "uv":
-        vmap, faces, uv = unwrap(rig.vertices, rig.faces)
-        rig = rig.subset(vmap, faces)  # seams split vertices; their attributes are copied
-        image = bake_texture(uv, rig.faces, opts.texture_size, sampler(rig))
-        texture = Texture(encode_png(image), uv)
+        rig, normals, texture = textured(rig, source, opts, lit)
     correctives = opts.pose_correctives == "morph"
     kf = keyframes(rig, anim[0], anim[1], correctives) if anim is not None else None
-    gltf, facts = build_gltf(rig, correctives, texture, kf)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_bytes(to_glb_bytes(gltf))
-    side = sidecar_path(out)
-    side.write_text(json.dumps(sidecar(rig, facts, correctives, kf is not None), indent=1))
-    return ExportResult(out, side, len(rig.vertices), len(rig.faces), len(facts["target_names"]),
-                        facts["max_dropped_weight"])
+    gltf, facts = build_gltf(rig, correctives, texture, kf, lit=lit, quantize=opts.quantize, normals=normals)
+    glb = to_glb_bytes(gltf)
+    side = sidecar(rig, facts, correctives, kf is not None, lit, source.light)
+    if glb_path is not None:
+        write_atomic(glb_path, glb)
+        write_atomic(sidecar_path(glb_path), json.dumps(side, indent=1).encode())
+    if html_path is not None:
+        from .web import page_html
+        write_atomic(html_path, page_html(glb, side, three).encode())
+    kind = "vertex colours" if texture is None else (
+        f"{opts.texture_size} px {opts.image_format}" + (" + normal map" if texture.normal else ""))
+    return ExportResult(glb_path, None if glb_path is None else sidecar_path(glb_path), html_path,
+                        len(rig.vertices), len(rig.faces), len(facts["target_names"]), facts["max_dropped_weight"],
+                        len(glb), kind)
 
 
-def sidecar(rig: ExportRig, facts: dict, correctives: bool, animated: bool) -> dict:
+def sidecar(rig: ExportRig, facts: dict, correctives: bool, animated: bool, lit: bool,
+            light: np.ndarray | None = None) -> dict:
     """How to drive the export from FLAME parameters (the glTF cannot say it itself)."""
     mapping = [{"target": f"pose_{9 * i + 3 * r + c:02d}", "joint": name, "row": r, "col": c,
                 "weight": f"R_{name}[{r}][{c}]" + (" - 1" if r == c else "")}
@@ -185,5 +198,11 @@ def sidecar(rig: ExportRig, facts: dict, correctives: bool, animated: bool) -> d
             "max_offset_per_unit_expression": float(np.linalg.norm(rig.joint_expr_dirs, axis=-1).max(initial=0)),
         },
         "skin": {"influences": 4, "max_dropped_weight": facts["max_dropped_weight"]},
+        "material": "lit: an albedo for the scene's lights" if lit else "unlit: shading baked into the colours",
+        "lighting": None if light is None else {
+            "model": "sh9", "coefficients": np.asarray(light).tolist(),
+            "formula": "rgb = baseColor * sum_k coefficients[k] * Y_k(n): the avatar's learned irradiance, Y_k the "
+                       "real spherical harmonics of degree <= 2 (imavatar/fields/shading.py sh_basis order), n the "
+                       "unit normal in the glTF frame; the renders' light, for the exported albedo"},
         "animation": {"fps": 25.0, "channels": "mesh weights, joint rotation and translation"} if animated else None,
     }

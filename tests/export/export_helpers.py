@@ -11,11 +11,11 @@ import numpy as np
 import pytest
 import torch
 import trimesh
+from chromium import CHROMIUM  # noqa: F401 (the tests' Chromium, re-exported)
 
 from imavatar.morphable import N_EXPR, N_POSE_FEATURES, HeadSpec
 
 WEB = Path(__file__).parent / "web"
-CHROMIUM = Path("/usr/bin/chromium")
 RADIUS = 0.08  # metres
 
 
@@ -109,8 +109,10 @@ def checkpoint(tmp_path_factory, head_spec) -> Path:
 
 
 # ------------------------------------------------------------------ reading a .glb by the spec
-COMPONENTS = {5121: np.uint8, 5123: np.uint16, 5125: np.uint32, 5126: np.float32}
+COMPONENTS = {5120: np.int8, 5121: np.uint8, 5122: np.int16, 5123: np.uint16, 5125: np.uint32, 5126: np.float32}
 WIDTH = {"SCALAR": 1, "VEC2": 2, "VEC3": 3, "VEC4": 4, "MAT4": 16}
+# glTF 2.0, "Animations" / KHR_mesh_quantization: normalized c -> max(c / (2^(b-1) - 1), -1), unsigned c / (2^b - 1)
+NORMALIZED_DIVISOR = {5120: 127.0, 5121: 255.0, 5122: 32767.0, 5123: 65535.0}
 
 
 class Glb:
@@ -127,13 +129,42 @@ class Glb:
         assert kind == b"BIN\x00"
         self.bin = data[28 + n:28 + n + m]
 
-    def accessor(self, index: int) -> np.ndarray:
+    def _view(self, index: int, offset: int, dtype, count: int, width: int = 1) -> np.ndarray:
+        """count elements of `width` components from buffer view `index` (its byteStride honoured) [count, width]"""
+        view = self.json["bufferViews"][index]
+        itemsize = np.dtype(dtype).itemsize
+        return np.ndarray((count, width), dtype, buffer=self.bin, offset=view.get("byteOffset", 0) + offset,
+                          strides=(view.get("byteStride") or width * itemsize, itemsize))
+
+    def accessor(self, index: int, raw: bool = False) -> np.ndarray:
+        """The accessor's elements: zeros without a bufferView, sparse substitutions applied, and
+        normalized integers as floats (unless raw)."""
         acc = self.json["accessors"][index]
-        view = self.json["bufferViews"][acc["bufferView"]]
-        start = view.get("byteOffset", 0) + acc.get("byteOffset", 0)
-        k = WIDTH[acc["type"]]
-        arr = np.frombuffer(self.bin, COMPONENTS[acc["componentType"]], acc["count"] * k, start)
-        return arr.reshape(acc["count"], k) if k > 1 else arr
+        k, dtype = WIDTH[acc["type"]], COMPONENTS[acc["componentType"]]
+        if "bufferView" in acc:
+            arr = self._view(acc["bufferView"], acc.get("byteOffset", 0), dtype, acc["count"], k).copy()
+        else:
+            arr = np.zeros((acc["count"], k), dtype)
+        if "sparse" in acc:
+            sp = acc["sparse"]
+            idx = self._view(sp["indices"]["bufferView"], sp["indices"].get("byteOffset", 0),
+                             COMPONENTS[sp["indices"]["componentType"]], sp["count"])[:, 0]
+            arr[idx.astype(np.int64)] = self._view(sp["values"]["bufferView"], sp["values"].get("byteOffset", 0),
+                                                   dtype, sp["count"], k)
+        if acc.get("normalized") and not raw:
+            arr = np.maximum(arr / NORMALIZED_DIVISOR[acc["componentType"]], -1.0)
+        return arr if k > 1 else arr[:, 0]
+
+    def image(self, index: int) -> np.ndarray:
+        """Image `index` decoded: [H, W, 3] float in [0, 1]."""
+        import io
+
+        from PIL import Image
+
+        view = self.json["bufferViews"][self.json["images"][index]["bufferView"]]
+        start = view.get("byteOffset", 0)
+        data = self.bin[start:start + view["byteLength"]]
+        return np.asarray(Image.open(io.BytesIO(data)).convert("RGB"), np.float64) / 255
 
     @property
     def primitive(self) -> dict:

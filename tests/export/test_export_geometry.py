@@ -47,3 +47,36 @@ def test_uv_rasteriser_covers_each_texel_once():
     np.testing.assert_allclose(np.einsum("nk,nkd->nd", bary, uv[faces[face]]), centre, atol=1e-12)
     # texels above the diagonal v > u belong to the second triangle
     assert ((centre[:, 1] > centre[:, 0] + 1e-9) == (face == 1))[np.abs(centre[:, 1] - centre[:, 0]) > 1e-9].all()
+
+
+def test_projection_finds_the_closest_of_all_triangles():
+    """Points near a bumpy closed mesh (as texels of a decimated copy are) against brute force over every face."""
+    import trimesh
+
+    ico = trimesh.creation.icosphere(subdivisions=3)
+    v = np.asarray(ico.vertices) * (1 + 0.1 * np.sin(5 * np.asarray(ico.vertices)[:, :1]))
+    f = np.asarray(ico.faces)
+    rng = np.random.default_rng(2)
+    face = rng.integers(0, len(f), 500)
+    bary = rng.dirichlet(np.ones(3), 500)
+    p = np.einsum("nk,nkd->nd", bary, v[f[face]]) + 0.01 * rng.normal(size=(500, 3))
+    pos, _, _ = closest_surface_points(v, f, p)
+    d2, b = closest_on_triangles(p, np.broadcast_to(v[f], (500,) + v[f].shape))  # [500, F]
+    brute = np.einsum("nk,nkd->nd", b[np.arange(500), d2.argmin(1)], v[f[d2.argmin(1)]])
+    np.testing.assert_allclose(pos, brute, atol=1e-12)
+
+
+def test_curvature_scale_shortens_edges_where_the_surface_bends():
+    import trimesh
+
+    from imavatar.export.decimate import curvature_scale
+
+    # most vertices on a sphere of radius 1 (the median curvature), a few on one of radius 0.2
+    big = trimesh.creation.icosphere(subdivisions=4)
+    small = trimesh.creation.icosphere(subdivisions=3, radius=0.2)
+    v = np.concatenate([big.vertices, small.vertices + [3.0, 0, 0]])
+    f = np.concatenate([big.faces, small.faces + len(big.vertices)])
+    scale = curvature_scale(v, f)
+    # (k_median / k)^(1/2): 1 on the big sphere, 1 / sqrt(5) on the one 5 times as curved
+    np.testing.assert_allclose(scale[:len(big.vertices)], 1.0, rtol=0.02)
+    np.testing.assert_allclose(scale[len(big.vertices):], 1 / np.sqrt(5), rtol=0.05)

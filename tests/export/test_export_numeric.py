@@ -20,6 +20,8 @@ from imavatar.morphable.head import MorphableHead
 
 TOL = 1e-4
 UNIT = 4.0  # imavatar units per glTF metre
+# vertex for vertex comparisons: no UV seams splitting vertices, float morph targets
+EXACT = ("--texture", "vertex", "--no-quantize")
 
 
 def gltf_posed(glb: Glb, side: dict, expression: np.ndarray, pose: np.ndarray, compensate: bool = True,
@@ -105,7 +107,7 @@ def head_reference(spec, expr, pose) -> np.ndarray:
 
 
 def test_head_export_matches_flame(tmp_path, head_spec, head_npz):
-    glb, side = export(head_npz, tmp_path / "head.glb", "--expressions", "50")
+    glb, side = export(head_npz, tmp_path / "head.glb", "--expressions", "50", *EXACT)
     assert len(glb.primitive["targets"]) == 86 and side["bind_pose"] == "rest"
     for seed in range(3):
         expr, pose = params(seed)
@@ -121,7 +123,7 @@ def test_head_export_matches_flame(tmp_path, head_spec, head_npz):
 
 
 def test_checkpoint_export_matches_mesh_command(tmp_path, checkpoint):
-    glb, side = export(checkpoint, tmp_path / "ckpt.glb", "--mesh-res", "32", "--device", "cpu")
+    glb, side = export(checkpoint, tmp_path / "ckpt.glb", "--mesh-res", "32", "--device", "cpu", *EXACT)
     assert side["bind_pose"] == "canonical" and side["skin"]["max_dropped_weight"] < 1e-12
     for seed in (0, 1):
         expr, pose = params(seed)
@@ -146,7 +148,7 @@ def test_four_influences_cost_at_most_the_dropped_weight(tmp_path, head_spec):
     from imavatar.train.model_io import load_trained_avatar
 
     ckpt = make_checkpoint(tmp_path / "dense.pt", head_spec, sparse=False, seed=1)
-    glb, side = export(ckpt, tmp_path / "dense.glb", "--mesh-res", "24", "--device", "cpu")
+    glb, side = export(ckpt, tmp_path / "dense.glb", "--mesh-res", "24", "--device", "cpu", *EXACT)
     avatar = load_trained_avatar(ckpt).avatar
     baked = bake_mesh(avatar, canonical_mesh(avatar, 24, progress=False))
     W = baked.fields["W"].double().numpy()
@@ -168,7 +170,7 @@ def test_four_influences_cost_at_most_the_dropped_weight(tmp_path, head_spec):
 
 
 def test_expression_subset_and_no_correctives(tmp_path, head_spec, head_npz):
-    glb, side = export(head_npz, tmp_path / "e10.glb", "--expressions", "10", "--pose-correctives", "none")
+    glb, side = export(head_npz, tmp_path / "e10.glb", "--expressions", "10", "--pose-correctives", "none", *EXACT)
     names = glb.json["meshes"][0]["extras"]["targetNames"]
     assert names == [f"expr_{k:02d}" for k in range(10)] and side["pose_correctives"] is None
     expr = np.zeros(50)
@@ -182,7 +184,7 @@ def test_animation_keys_reproduce_the_sequence(tmp_path, head_spec, head_npz):
     seq = [params(10 + t) for t in range(3)]
     expr, pose = np.stack([s[0] for s in seq]), np.stack([s[1] for s in seq])
     write_flame_params(tmp_path / "flame_params.json", expr, pose)
-    glb, side = export(head_npz, tmp_path / "anim.glb", "--animation", str(tmp_path / "flame_params.json"))
+    glb, side = export(head_npz, tmp_path / "anim.glb", "--animation", str(tmp_path / "flame_params.json"), *EXACT)
     anim = glb.json["animations"][0]
     times = glb.accessor(anim["samplers"][0]["input"])
     np.testing.assert_allclose(times, np.arange(3) / 25.0, atol=1e-6)
@@ -194,16 +196,10 @@ def test_animation_keys_reproduce_the_sequence(tmp_path, head_spec, head_npz):
 
 
 def test_uv_texture_matches_vertex_colours(tmp_path, head_spec, head_npz):
-    import io
-
-    from PIL import Image
-
-    glb, _ = export(head_npz, tmp_path / "uv.glb", "--texture", "uv", "--texture-size", "128")
+    glb, _ = export(head_npz, tmp_path / "uv.glb", "--texture-size", "128", "--image-format", "png", "--no-quantize")
     prim = glb.primitive
     assert "COLOR_0" not in prim["attributes"]
-    view = glb.json["bufferViews"][glb.json["images"][0]["bufferView"]]
-    png = glb.bin[view.get("byteOffset", 0):view.get("byteOffset", 0) + view["byteLength"]]
-    image = np.asarray(Image.open(io.BytesIO(png)).convert("RGB"), np.float64) / 255
+    image = glb.image(0)
     uv = glb.accessor(prim["attributes"]["TEXCOORD_0"])
     # every exported vertex copies an original one: find it by position, compare its colour
     pos = glb.accessor(prim["attributes"]["POSITION"]) * UNIT
@@ -215,19 +211,25 @@ def test_uv_texture_matches_vertex_colours(tmp_path, head_spec, head_npz):
     assert np.median(err) < 0.03 and np.mean(err < 0.1) > 0.95
 
 
-def test_decimation_reaches_about_the_face_count(tmp_path, head_npz):
-    glb, _ = export(head_npz, tmp_path / "dec.glb", "--decimate", "400")
+@pytest.mark.parametrize("flag", ["--faces", "--decimate"])  # --decimate: the older name, warned
+def test_decimation_reaches_about_the_face_count(tmp_path, head_npz, capsys, flag):
+    glb, _ = export(head_npz, tmp_path / "dec.glb", flag, "400", *EXACT)
     faces = glb.accessor(glb.primitive["indices"]).size // 3
     assert 300 <= faces <= 500
+    assert ("--decimate is deprecated here, use --faces" in capsys.readouterr().err) == (flag == "--decimate")
 
 
 @pytest.mark.parametrize("extra, message", [
     (["--expressions", "60"], "--expressions 60"),
-    (["--decimate", "2"], "--decimate 2"),
+    (["--faces", "2"], "--faces 2"),
+    (["--texture-size", "4"], "--texture-size 4"),
+    (["--html", "--three", "/nonexistent/three"], "--three /nonexistent/three: three.js not found"),
 ])
 def test_bad_options_are_clear_errors(tmp_path, head_npz, capsys, extra, message):
     assert main(["export", str(head_npz), "--out", str(tmp_path / "x.glb"), *extra]) == 2
-    assert message in capsys.readouterr().err
+    err = capsys.readouterr().err.strip()
+    assert message in err and "\n" not in err
+    assert not list(tmp_path.iterdir())  # nothing written
 
 
 def test_bad_sources_are_clear_errors(tmp_path, head_npz, capsys):

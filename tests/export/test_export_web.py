@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from chromium import Chromium
 from export_helpers import CHROMIUM, WEB, have_web
 from PIL import Image
 from test_export_numeric import export, write_flame_params
@@ -71,33 +72,32 @@ def server(tmp_path):
     httpd.server_close()
 
 
-def screenshot(url: str, out: Path, profile: Path) -> np.ndarray:
-    cmd = [str(CHROMIUM), "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-           "--disable-background-networking", "--disable-component-update", "--disable-sync",
-           "--use-angle=swiftshader", "--enable-unsafe-swiftshader", f"--user-data-dir={profile}",
-           "--hide-scrollbars", f"--window-size={SIZE},{SIZE}", "--virtual-time-budget=20000",
-           f"--screenshot={out}", url]
-    res = subprocess.run(cmd, capture_output=True, text=True, timeout=90)
-    assert res.returncode == 0 and out.is_file(), res.stderr[-2000:]
+def screenshot(browser: Chromium, url: str, out: Path) -> np.ndarray:
+    """index.html's frame once it says so in its title (textures decode after the load event)."""
+    title = browser.open(url, done=("rendered",))
+    assert title == "rendered", title
+    out.write_bytes(browser.screenshot())
     return np.asarray(Image.open(out).convert("RGB"), np.float64)
 
 
 @needs_web
 @pytest.mark.skipif(not CHROMIUM.is_file(), reason=f"{CHROMIUM} is missing (run scripts/setup_web.sh)")
-def test_threejs_renders_expression_and_jaw(tmp_path, server, head_npz, head_spec):
-    glb, _ = export(head_npz, tmp_path / "avatar.glb", "--expressions", "4")
+def test_threejs_renders_expression_and_jaw(tmp_path, server, head_npz):
+    # unlit: index.html has no lights (the --html page's lighting is tested in test_export_page.py)
+    glb, _ = export(head_npz, tmp_path / "avatar.glb", "--expressions", "4", "--material", "unlit")
     h, cx, cy = 0.1, 0.0, 0.0
     base = f"{server}/index.html?model=/model/avatar.glb&size={SIZE}&cx={cx}&cy={cy}&h={h}"
-    profile = tmp_path / "profile"
-    neutral = screenshot(base, tmp_path / "neutral.png", profile)
-    posed = screenshot(base + "&expr=2.0&jaw=0.35", tmp_path / "expr_jaw.png", profile)
+    with Chromium(tmp_path / "profile", SIZE, SIZE) as browser:
+        neutral = screenshot(browser, base, tmp_path / "neutral.png")
+        posed = screenshot(browser, base + "&expr=2.0&jaw=0.35", tmp_path / "expr_jaw.png")
     assert neutral.shape == (SIZE, SIZE, 3)
     assert (neutral.sum(-1) > 30).mean() > 0.3, "the head did not render"
 
     # where the mouth is on screen: front vertices that expr_00 moves or the jaw carries
     v = glb.accessor(glb.primitive["attributes"]["POSITION"])
     moved = np.linalg.norm(glb.accessor(glb.primitive["targets"][0]["POSITION"]), axis=1) > 1e-4
-    jaw = head_spec.weights[:, 2] > 0.5
+    joints, weights = (glb.accessor(glb.primitive["attributes"][k]) for k in ("JOINTS_0", "WEIGHTS_0"))
+    jaw = (weights * (joints == 2)).sum(1) > 0.5
     front = v[:, 2] > 0
     col = ((v[:, 0] - cx) / h + 1) * SIZE / 2
     row = (1 - (v[:, 1] - cy) / h) * SIZE / 2
