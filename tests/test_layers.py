@@ -35,10 +35,12 @@ LAYERS = [
     ["imavatar.eval"],
     ["imavatar.export"],
     ["imavatar.preprocess"],
+    ["imavatar.drive"],  # the live path: face mesh stream, per-frame fit, retargeting (no viewer)
     ["imavatar.commands"],
     ["imavatar.cli", "imavatar.__main__"],
     ["viewer"],
     *[[m] for m in _VIEWER],
+    ["imavatar.commands.drive"],  # renders with the viewer's headless mesh view, so it comes after the viewer
 ]
 
 

@@ -7,7 +7,8 @@ The loss is a robust (Cauchy) 2D reprojection error of the 68 landmarks and the 
 iris centres, plus priors on shape, expression and pose and first-difference smoothness
 over consecutive frames; all frames are optimised together with Adam. Heads on the built-in
 topology also fit the face mesh's other points (dense.py), each a fixed surface point of the head,
-in the same robust loss with its own weight.
+in the same robust loss with its own weight. The objective's pieces (data_costs, frame_costs,
+step_costs, objective) are pure functions, shared with the per-frame fit of imavatar/drive/fit.py.
 
 Shape: a FLAME model brings its identity space (`load_flame_shape_space`), the built-in
 head its own (`builtin_shape_space`, subject `builtin:space`), and one coefficient vector
@@ -216,8 +217,84 @@ def robust(r2: Tensor, sigma: float) -> Tensor:
     return torch.log1p(r2 / sigma ** 2)
 
 
-def _diff2(x: Tensor) -> Tensor:
-    return (x[1:] - x[:-1]).pow(2).sum(-1).mean() if len(x) > 1 else x.new_zeros(())
+# ---------------------------------------------------------------- the objective, in pieces
+# A frame's parameters by name (p[name]: [N, size]), in the order of a frame's parameter vector.
+PARTS = {"trans": 3, "neck": 3, "jaw": 3, "eyes": 6, "expr": N_EXPR}
+
+
+def prior_weights(cfg: TrackingConfig, rigid: bool = False) -> dict[str, Tensor]:
+    """Per-component weights w [size] of each part's prior sum_k w_k x_k^2 (one frame); the rigid
+    stage keeps only the neck's."""
+    w = {name: torch.zeros(n) for name, n in PARTS.items()}
+    w["neck"][:] = cfg.neck_prior
+    if not rigid:
+        w["expr"][:] = cfg.expr_prior
+        w["jaw"][1:] = cfg.jaw_prior  # sideways and twist; the jaw opens about x freely
+        w["eyes"][:] = cfg.eye_prior
+    return w
+
+
+def smooth_weights(cfg: TrackingConfig, rigid: bool = False) -> dict[str, float]:
+    """Weight of each part's squared change between consecutive frames; the rigid stage smooths
+    only the translation and the neck."""
+    return {"trans": cfg.smooth_trans, "neck": cfg.smooth_pose, "jaw": 0.0 if rigid else cfg.smooth_pose,
+            "eyes": 0.0 if rigid else cfg.smooth_pose, "expr": 0.0 if rigid else cfg.smooth_expr}
+
+
+def data_costs(uv: Tensor, observed: Tensor, weights: Tensor, size: float, sigma: float) -> Tensor:
+    """uv, observed [N, P, 2] pixels, weights [P] -> robust reprojection cost per frame [N]
+    (residuals in fractions of the image size)."""
+    return (robust(((uv - observed) / size).pow(2).sum(-1), sigma) * weights).sum(1)
+
+
+def frame_costs(cfg: TrackingConfig, p: dict[str, Tensor], data: Tensor, rigid: bool = False) -> Tensor:
+    """Per-frame cost [N]: the data cost [N] plus the priors of the parameters p (PARTS, [N, size])."""
+    out = data
+    for name, w in prior_weights(cfg, rigid).items():
+        if w.any():
+            out = out + (w * p[name].pow(2)).sum(1)
+    return out
+
+
+def step_costs(cfg: TrackingConfig, p: dict[str, Tensor], rigid: bool = False) -> Tensor:
+    """Cost [N - 1] of each step between consecutive frames: weighted squared parameter changes."""
+    N = p["trans"].shape[0]
+    out = p["trans"].new_zeros(max(N - 1, 0))
+    for name, w in smooth_weights(cfg, rigid).items():
+        if w:
+            x = p[name]
+            out = out + w * (x[1:] - x[:-1]).pow(2).sum(-1)
+    return out
+
+
+def objective(cfg: TrackingConfig, p: dict[str, Tensor], data: Tensor, shape: Tensor | None = None,
+              rigid: bool = False) -> Tensor:
+    """The tracker's loss: mean per-frame cost, mean step cost, the shape prior (not in the rigid stage)."""
+    loss = frame_costs(cfg, p, data, rigid).mean()
+    if p["trans"].shape[0] > 1:
+        loss = loss + step_costs(cfg, p, rigid).mean()
+    if shape is not None and not rigid:
+        loss = loss + cfg.shape_prior * shape.pow(2).sum()
+    return loss
+
+
+def point_weights(cfg: TrackingConfig, count: int) -> Tensor:
+    """Loss weights [count] of the 68 (+2) points, summing to 1."""
+    w = torch.from_numpy(landmark_weights(count, cfg.jaw_weight, cfg.iris_weight))
+    return w / w.sum()
+
+
+def project_points(model: LandmarkModel, p: dict[str, Tensor], K: Tensor, n_pts: int, n_dense: int = 0,
+                   shape: Tensor | None = None) -> tuple[Tensor, Tensor, Tensor]:
+    """Frames' parameters p (PARTS, [N, size]) -> (uv [N, n_pts, 2] of the first n_pts landmarks,
+    uv [N, n_dense, 2] of the dense points, pose [N, 15]); K [3, 3] pixels, world_mat = [I | t]."""
+    N = p["trans"].shape[0]
+    pose = assemble_pose(p["neck"], p["jaw"], p["eyes"])
+    out = model(p["expr"], pose, shape if shape is not None and len(shape) else None)
+    pts = torch.cat([out[:, :n_pts], out[:, model.count:model.count + n_dense]], 1)
+    wm = torch.cat([torch.eye(3, dtype=pts.dtype).expand(N, 3, 3), p["trans"][:, :, None]], 2)
+    uv = project(pts, wm, K.expand(N, 3, 3))
+    return uv[:, :n_pts], uv[:, n_pts:], pose
 
 
 def fit_landmarks(model: LandmarkModel, observed: np.ndarray, K: np.ndarray, size: int,
@@ -241,8 +318,7 @@ def fit_landmarks(model: LandmarkModel, observed: np.ndarray, K: np.ndarray, siz
     n_pts = min(obs.shape[1], model.count)
     obs = obs[:, :n_pts]
     Kt = torch.as_tensor(np.asarray(K), dtype=torch.float32)
-    w = torch.from_numpy(landmark_weights(n_pts, cfg.jaw_weight, cfg.iris_weight))
-    w = w / w.sum()
+    w = point_weights(cfg, n_pts)
     obs_d, w_d = _dense_inputs(model, dense, dense_weights, N, cfg.dense_weight)
 
     with torch.no_grad():
@@ -251,30 +327,16 @@ def fit_landmarks(model: LandmarkModel, observed: np.ndarray, K: np.ndarray, siz
              neck=nn.Parameter(torch.zeros(N, 3)), jaw=nn.Parameter(torch.zeros(N, 3)),
              eyes=nn.Parameter(torch.zeros(N, 6)), expr=nn.Parameter(torch.zeros(N, N_EXPR)),
              shape=nn.Parameter(torch.zeros(model.n_shape if cfg.fit_shape else 0)))
-    eye3 = torch.eye(3)
 
     def predict():
-        pose = assemble_pose(p["neck"], p["jaw"], p["eyes"])
-        out = model(p["expr"], pose, p["shape"] if len(p["shape"]) else None)
-        pts = torch.cat([out[:, :n_pts], out[:, model.count:model.count + len(w_d)]], 1)
-        wm = torch.cat([eye3.expand(N, 3, 3), p["trans"][:, :, None]], 2)
-        uv = project(pts, wm, Kt.expand(N, 3, 3))
-        return uv[:, :n_pts], pose, obs, uv[:, n_pts:]
+        return project_points(model, p, Kt, n_pts, len(w_d), p["shape"])
 
     def loss_fn(rigid: bool):
-        uv, pose, _, uv_d = predict()
-        r2 = ((uv - obs) / size).pow(2).sum(-1)  # [N, P]
-        neck, jaw, eyes, expr = p["neck"], p["jaw"], p["eyes"], p["expr"]
-        data = (robust(r2, cfg.sigma) * w).sum(1).mean()
+        uv, uv_d, _ = predict()
+        data = data_costs(uv, obs, w, size, cfg.sigma)
         if len(w_d):
-            data = data + (robust(((uv_d - obs_d) / size).pow(2).sum(-1), cfg.sigma) * w_d).sum(1).mean()
-        loss = data + cfg.smooth_trans * _diff2(p["trans"]) + cfg.smooth_pose * _diff2(neck) \
-            + cfg.neck_prior * neck.pow(2).sum(1).mean()
-        if not rigid:
-            loss = loss + cfg.expr_prior * expr.pow(2).sum(1).mean() + cfg.shape_prior * p["shape"].pow(2).sum() \
-                + cfg.jaw_prior * jaw[:, 1:].pow(2).sum(1).mean() + cfg.eye_prior * eyes.pow(2).sum(1).mean() \
-                + cfg.smooth_expr * _diff2(expr) + cfg.smooth_pose * (_diff2(jaw) + _diff2(eyes))
-        return loss
+            data = data + data_costs(uv_d, obs_d, w_d, size, cfg.sigma)
+        return objective(cfg, p, data, p["shape"], rigid)
 
     threads = torch.get_num_threads()
     torch.set_num_threads(1)  # tiny tensors: extra threads only add synchronisation (10x slower when cores are busy)
@@ -283,7 +345,7 @@ def fit_landmarks(model: LandmarkModel, observed: np.ndarray, K: np.ndarray, siz
     finally:
         torch.set_num_threads(threads)
     with torch.no_grad():
-        uv, pose, obs, uv_d = predict()
+        uv, uv_d, pose = predict()
         err = ((uv - obs).pow(2).sum(-1).mean(1)).sqrt()
         err_d = ((uv_d - obs_d).pow(2).sum(-1).mean(1)).sqrt().numpy() if len(w_d) else None
     as_np = lambda t: t.detach().numpy().copy()  # noqa: E731
