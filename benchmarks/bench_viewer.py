@@ -22,7 +22,7 @@ import time
 import numpy as np
 
 
-def _fps(renderer, state, camera, size, seconds: float, change) -> float:
+def mesh_fps(renderer, state, camera, size, seconds: float, change) -> float:
     ctx = renderer.ctx
     frames, start = 0, time.perf_counter()
     while time.perf_counter() - start < seconds or frames < 5:
@@ -82,9 +82,9 @@ def _measure(source, seconds: float) -> tuple[dict, str]:
     state = AvatarState()
     renderer.render("mesh", state, camera, size)
     results = {
-        "mesh_fps_720p": _fps(renderer, state, camera, size, seconds, one),
-        "mesh_fps_720p_all_50_expressions": _fps(renderer, AvatarState(), camera, size, seconds, all50),
-        "mesh_fps_720p_camera_only": _fps(renderer, AvatarState(), camera, size, seconds, still),
+        "mesh_fps_720p": mesh_fps(renderer, state, camera, size, seconds, one),
+        "mesh_fps_720p_all_50_expressions": mesh_fps(renderer, AvatarState(), camera, size, seconds, all50),
+        "mesh_fps_720p_camera_only": mesh_fps(renderer, AvatarState(), camera, size, seconds, still),
         "implicit_first_image_s": None,
         "implicit_full_s": None,
         "vertices": renderer.num_vertices,

@@ -1,8 +1,11 @@
 """`imavatar-view`: an interactive and headless viewer for morphable head avatars.
 
 Modules, each importing only the ones before it:
+  bake                                the mesh view's albedo and normal maps, baked from an implicit
+                                      surface over UV charts (imavatar/export/uv.py)
   params, camera, geometry, shading   slider state by name, orbit camera in the data's
-                                      convention, mesh helpers, lighting constants (numpy)
+                                      convention, mesh helpers, the mesh view's lightings (fixed
+                                      lights, the learned SH light, none)
   sequence, distribution              flame_params.json playback; training histograms
   reference_raster                    slow CPU reference rasteriser (test oracle; the ground-truth
                                       source's labelled stand-in for the implicit view)

@@ -26,6 +26,7 @@ def build_parser() -> argparse.ArgumentParser:
     from imavatar.commands._options import add_trust_option
     from imavatar.morphable.named import NAMES_SUMMARY
 
+    from .checkpoint import MESH_FACES, MESH_RESOLUTION, TEXTURE_SIZE
     from .gpu_renderer import IMPLICIT_CHANNELS, VIEWS
 
     p = argparse.ArgumentParser(prog="imavatar-view", description=DESCRIPTION.format(names=NAMES_SUMMARY),
@@ -34,7 +35,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="checkpoint path, builtin:K, FLAME .pkl/.npz or head spec .npz (default builtin:0)")
     p.add_argument("--flame", metavar="PKL", help="view the ground-truth head of this FLAME model")
     p.add_argument("--headless", action="store_true", help="render to files without a window (EGL)")
-    p.add_argument("--view", choices=VIEWS, default="mesh", help="what to show (default mesh)")
+    p.add_argument("--view", choices=VIEWS, default="mesh",
+                   help="what to show (default mesh): the lit mesh, the implicit render, the mesh's normals or "
+                        "its albedo unlit, or implicit and mesh side by side")
     p.add_argument("--set", action="append", default=[], metavar="NAME=VALUE", help="set a slider (repeatable)")
     p.add_argument("--camera", metavar="YAW,PITCH,DIST", help="orbit camera (default 0,0,4: the data's camera)")
     p.add_argument("--size", type=_size, default=None, metavar="WxH",
@@ -46,9 +49,19 @@ def build_parser() -> argparse.ArgumentParser:
                    help="a flame_params.json whose frames give the slider histograms (when the source has none)")
     p.add_argument("--fps", type=float, default=25.0, help="sequence playback and recording rate (default 25)")
     p.add_argument("--samples", type=int, default=0, help="multisampling of the mesh view (default 0, off)")
-    p.add_argument("--implicit-res", type=int, default=128, help="full resolution of the implicit view (default 128)")
-    p.add_argument("--mesh-res", type=int, default=64,
-                   help="checkpoints: marching-cubes grid of the viewer's mesh (default 64; 128 is finer and slower)")
+    p.add_argument("--implicit-res", type=int, default=128,
+                   help="longer side of the implicit view: headless renders, and the window's first full level, "
+                        "after which it refines on to the view's size while the input is still (default 128)")
+    p.add_argument("--implicit-max", type=int, default=0, metavar="PX",
+                   help="window: the longest side the implicit view refines to (default 0: the view's size)")
+    p.add_argument("--mesh-res", type=int, default=MESH_RESOLUTION,
+                   help=f"checkpoints: marching-cubes grid of the viewer's mesh (default {MESH_RESOLUTION})")
+    p.add_argument("--mesh-faces", type=int, default=MESH_FACES, metavar="N",
+                   help=f"checkpoints: the mesh is decimated to about N faces, more where the surface curves "
+                        f"(default {MESH_FACES}; 0: every face of the marching cubes)")
+    p.add_argument("--texture-size", type=int, default=TEXTURE_SIZE, metavar="PX",
+                   help=f"checkpoints: albedo and normal maps of the mesh view, baked from the implicit surface "
+                        f"once per checkpoint and cached (default {TEXTURE_SIZE}; 0: per-vertex colours)")
     p.add_argument("--implicit-channel", choices=IMPLICIT_CHANNELS, default="rgb", help="implicit view shows rgb or normals")
     p.add_argument("--out-dir", default=".", help="window: folder for screenshots, recordings and exported meshes")
     add_trust_option(p)
@@ -61,6 +74,12 @@ def _check_numbers(args) -> None:
         raise ImavatarError(f"--samples: expected 0..16, got {args.samples}")
     if args.implicit_res < 8 or args.implicit_res > 2048:
         raise ImavatarError(f"--implicit-res: expected 8..2048, got {args.implicit_res}")
+    if args.implicit_max != 0 and (args.implicit_max < 8 or args.implicit_max > 8192):
+        raise ImavatarError(f"--implicit-max: expected 0 (the view's size) or 8..8192, got {args.implicit_max}")
+    if args.texture_size != 0 and (args.texture_size < 64 or args.texture_size > 8192):
+        raise ImavatarError(f"--texture-size: expected 0 (per-vertex colours) or 64..8192, got {args.texture_size}")
+    if args.mesh_faces != 0 and args.mesh_faces < 100:
+        raise ImavatarError(f"--mesh-faces: expected 0 (no decimation) or at least 100, got {args.mesh_faces}")
     if args.mesh_res < 16 or args.mesh_res > 512:
         raise ImavatarError(f"--mesh-res: expected 16..512, got {args.mesh_res}")
     if not args.fps > 0:
@@ -86,7 +105,8 @@ def run(args) -> int:
     limit_torch_threads()
     sets = parse_sets(args.set)  # before loading anything: a typo fails fast
     camera = parse_camera(args.camera)
-    source = open_source(args.src, args.flame, args.mesh_res, trust=args.trust_checkpoint)
+    source = open_source(args.src, args.flame, args.mesh_res, trust=args.trust_checkpoint,
+                         texture_size=args.texture_size, mesh_faces=args.mesh_faces)
     try:
         camera.focal = framing_focal(source.mesh().vertices)
         base = apply_sets(AvatarState(), sets)

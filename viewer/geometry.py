@@ -23,6 +23,23 @@ def corner_pairs(faces: np.ndarray, num_vertices: int) -> tuple[np.ndarray, np.n
     return ranges, pairs
 
 
+def first_copies(copies: np.ndarray, num_vertices: int) -> np.ndarray:
+    """copies [D]: the mesh vertex each drawn vertex copies (UV charts split vertices at seams)
+    -> [V] the first drawn vertex copying each mesh vertex."""
+    values, first = np.unique(np.asarray(copies, np.int64), return_index=True)
+    if len(values) != num_vertices or values[0] != 0 or values[-1] != num_vertices - 1:
+        raise ValueError(f"every one of the {num_vertices} mesh vertices needs a drawn copy, {len(values)} have one")
+    return first
+
+
+def copied_corner_pairs(faces: np.ndarray, num_vertices: int, copies: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """corner_pairs for drawn vertices that copy mesh vertices (copies [D]): each copy gets the faces
+    around its mesh vertex, their corners named by first copies, so all copies of a vertex sum the
+    same terms in the same order (the same normal, bit for bit). -> ranges [D, 2], pairs [P, 2]"""
+    ranges, pairs = corner_pairs(faces, num_vertices)
+    return ranges[copies], first_copies(copies, num_vertices)[pairs].astype(np.int32)
+
+
 def texel_layout(n: int, width: int = 1024) -> tuple[int, int]:
     """(W, H) = (width, rows) of a 2D texture holding n items at texel (i % W, i // W)."""
     return width, max(1, -(-n // width))

@@ -1,7 +1,8 @@
 """Avatar sources: what the viewer shows and drives.
 
 A source gives the canonical mesh with per-vertex fields baked once (E [V, 50, 3],
-P [V, 36, 3], W [V, 5], colours), the bone transforms and pose features of a state
+P [V, 36, 3], W [V, 5], colours; optionally UV charts with albedo and normal maps), how the
+mesh view lights it (viewer/shading.py), the bone transforms and pose features of a state
 (Eq. 5), optionally an implicit render and the training distribution of the parameters.
 
   GroundTruthSource(spec)   the morphable head itself with its true E/P/W (debugging,
@@ -22,9 +23,11 @@ from imavatar.errors import ImavatarError
 from imavatar.morphable import N_EXPR, N_JOINTS, N_POSE_FEATURES, HeadSpec, MorphableHead
 from imavatar.morphable import lbs as L
 
+from .bake import SurfaceTexture
 from .camera import ViewCamera
 from .distribution import ParameterDistribution
 from .params import EXPR_NAMES, expression_labels
+from .shading import LIGHTINGS, sh_uniform
 
 
 @dataclass
@@ -37,6 +40,7 @@ class BakedMesh:
     P: np.ndarray  # [V, 36, 3] pose correctives
     W: np.ndarray  # [V, 5] skinning weights
     colors: np.ndarray  # [V, 3] in [0, 1]
+    texture: SurfaceTexture | None = None  # UV charts and maps over these vertices (None: vertex colours)
 
     def __post_init__(self) -> None:
         f32 = lambda a: np.ascontiguousarray(a, dtype=np.float32)  # noqa: E731
@@ -63,6 +67,11 @@ class BakedMesh:
             raise ImavatarError(f"{where}: mesh faces must be [F, 3] with F > 0, got {list(self.faces.shape)}")
         if self.faces.min() < 0 or self.faces.max() >= V:
             raise ImavatarError(f"{where}: mesh faces index vertices outside [0, {V})")
+        if self.texture is not None:
+            self.texture.validate(V, where)
+            if len(self.texture.faces) != len(self.faces):
+                raise ImavatarError(f"{where}: the texture's charts have {len(self.texture.faces)} faces, "
+                                    f"the mesh {len(self.faces)}")
         return self
 
 
@@ -85,6 +94,10 @@ class AvatarSource(ABC):
     mesh_label: str | None = None
     #: the expression sliders' labels, one per coefficient
     expression_labels: tuple = EXPR_NAMES
+    #: how the mesh view lights its colours, one of shading.LIGHTINGS; "sh" uses `sh_light`
+    lighting: str = "fixed"
+    #: [9, 3] the avatar's learned spherical-harmonics light (world frame), for lighting "sh"
+    sh_light: np.ndarray | None = None
 
     @abstractmethod
     def mesh(self) -> BakedMesh:
@@ -162,6 +175,13 @@ class HeadDrivenSource(AvatarSource):
 
     def mesh(self) -> BakedMesh:
         return self._mesh
+
+    def set_lighting(self, lighting: str, sh_light: np.ndarray | None = None) -> None:
+        if lighting not in LIGHTINGS:
+            raise ImavatarError(f"{self.name}: unknown lighting '{lighting}', expected one of {list(LIGHTINGS)}")
+        if lighting == "sh":
+            sh_uniform(sh_light, f"{self.name}: SH light")  # checks it
+        self.lighting, self.sh_light = lighting, None if sh_light is None else np.asarray(sh_light, np.float32)
 
     def deformation_transforms(self, expression, pose):
         with torch.no_grad():

@@ -107,8 +107,9 @@ def draw_panel(app) -> None:
 def _view_section(app) -> None:
     """What is shown: the source, timings, the view and the implicit channel, output buttons."""
     imgui.text(app.source.name)
-    imgui.text(f"{app.fps:5.1f} fps  ({app.frame_ms:4.1f} ms/frame)  {app.renderer.num_vertices} vertices")
-    imgui.text(f"view {app.view_size[0]}x{app.view_size[1]}")
+    imgui.text(f"{app.fps:5.1f} fps  ({app.frame_ms:4.1f} ms/frame)  view {app.view_size[0]}x{app.view_size[1]}")
+    if app.view != "implicit":
+        imgui.text_wrapped(f"mesh: {app.mesh_text()}")
     changed, i = imgui.combo("view", VIEWS.index(app.view), list(VIEWS))
     _remember(app, "view")
     if changed:

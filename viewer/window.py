@@ -20,9 +20,10 @@ import numpy as np
 
 from imavatar.errors import ImavatarError
 
+from . import shading
 from .camera import OrbitCamera
 from .distribution import ParameterDistribution
-from .implicit import ProgressiveImplicit
+from .implicit import ProgressiveImplicit, refinement_levels
 from .params import EXPR_NAMES, PARAM_NAMES, AvatarState, random_expression, slider_range
 from .gpu_renderer import Renderer, implicit_display, view_layout
 from .source import AvatarSource
@@ -59,7 +60,11 @@ class ViewerApp:
         self.recorder = None
         self.record_format, self.mesh_format = 0, 0
         self.rng = np.random.default_rng()
-        self.progressive = ProgressiveImplicit(source, levels=self._levels(args.implicit_res), on_result=on_result)
+        # still input refines past --implicit-res up to the implicit viewport's own size (or --implicit-max)
+        self.implicit_max = args.implicit_max
+        self.progressive = ProgressiveImplicit(
+            source, levels=lambda view: refinement_levels(view, self.implicit_res, self.implicit_max),
+            on_result=on_result)
         self._picture_for = None
         self._picture = None
         self.last_screenshot: str | None = None
@@ -83,10 +88,6 @@ class ViewerApp:
             self.player = Player(load_sequence(args.sequence), fps=args.fps)
             self.overrides = {name: value for name, value in state.values().items() if value != 0}
             self._follow_sequence()
-
-    @staticmethod
-    def _levels(full: int) -> tuple[int, ...]:
-        return tuple(sorted({max(8, full // 4), max(8, full // 2), full}))
 
     # ------------------------------------------------------------- parameters
     def set_param(self, name: str, value: float) -> None:
@@ -166,7 +167,12 @@ class ViewerApp:
         self.last_export = str(path)
         self.message = f"exported {path}"
 
-    # ------------------------------------------------------------ implicit view
+    # --------------------------------------------------------------- the views
+    def mesh_text(self) -> str:
+        r = self.renderer
+        colours = f"{r.texture_size} px texture" if r.textured else "vertex colours"
+        return f"{r.num_vertices} vertices, {colours}, {shading.LIGHTING_TEXT[r.lighting]}"
+
     def implicit_text(self) -> str:
         if self.source.implicit_label is None:
             return "implicit view needs a trained checkpoint"
@@ -198,7 +204,7 @@ class ViewerApp:
             "window_size": list(self.window_size), "view_size": list(self.view_size),
             "values": self.state.values(), "rects": self.rects, "view_crc32": zlib.crc32(pixels.tobytes()),
             "camera": [self.camera.yaw, self.camera.pitch, self.camera.distance],
-            "implicit": self.implicit_text(), "last_screenshot": self.last_screenshot,
+            "implicit": self.implicit_text(), "mesh": self.mesh_text(), "last_screenshot": self.last_screenshot,
             "last_export": self.last_export, "playing": bool(self.player and self.player.playing),
             "sequence_frame": self.player.frame if self.player else None,
         }

@@ -1,4 +1,5 @@
-"""Fixtures of the viewer tests: a small head spec (icosphere with a jaw) and an EGL context."""
+"""Fixtures of the viewer tests: a small head spec (icosphere with a jaw), an EGL context, and a
+sphere avatar (analytic sdf, a real texture field) with the textured source baked from it."""
 from __future__ import annotations
 
 import json
@@ -10,6 +11,7 @@ import trimesh
 from imavatar.morphable import N_EXPR, N_POSE_FEATURES, HeadSpec
 
 RADIUS = 0.08  # metres, like a head (0.32 units after the x4 scale)
+SPHERE_RADIUS = 0.5  # of the sphere avatar (scaled units)
 
 
 def _smooth(d2: np.ndarray, width: float) -> np.ndarray:
@@ -108,3 +110,48 @@ def write_sequence_json(folder, expressions, poses):
 @pytest.fixture
 def make_sequence():
     return write_sequence_json
+
+
+@pytest.fixture(scope="session")
+def sphere_avatar(test_spec):
+    """An ImplicitAvatar whose sdf is a sphere of SPHERE_RADIUS at the origin, with the cpu preset's
+    (SH-shaded) texture field, its weights doubled: more colour detail than a fresh field has."""
+    import torch
+
+    from imavatar.fields.analytic import SphereSDF
+    from imavatar.fields.presets import preset
+    from imavatar.models.implicit import ImplicitAvatar
+    from imavatar.morphable import MorphableHead
+
+    torch.manual_seed(0)
+    cfg = preset("cpu")
+    avatar = ImplicitAvatar(MorphableHead(test_spec), cfg,
+                            geometry=SphereSDF(SPHERE_RADIUS, feature_dim=cfg.geometry.feature_dim))
+    with torch.no_grad():
+        for p in avatar.texture.mlp.parameters():
+            p.mul_(2.0)
+    return avatar
+
+
+SH_LIGHT = np.array([[3.2, 3.0, 2.8], [0.5, 0.3, 0.4], [0.6, 0.7, 0.2], [-0.4, -0.2, 0.3], [0.2, -0.1, 0.1],
+                     [-0.3, 0.2, 0.1], [0.25, 0.3, 0.2], [0.15, -0.2, 0.1], [-0.2, 0.1, 0.3]])  # [9, 3], uneven
+
+
+@pytest.fixture(scope="session")
+def textured_sphere(sphere_avatar, test_spec):
+    """A source: an icosphere on the sphere avatar's surface, skinned rigidly to the head's global
+    joint (the test head's centre, the origin), textured by the bake and lit by SH_LIGHT."""
+    from viewer.bake import bake_surface_texture
+    from viewer.source import BakedMesh, HeadDrivenSource
+
+    ico = trimesh.creation.icosphere(subdivisions=3, radius=SPHERE_RADIUS)
+    v, f = np.asarray(ico.vertices), np.asarray(ico.faces)
+    V = len(v)
+    W = np.zeros((V, 5))
+    W[:, 0] = 1.0
+    texture = bake_surface_texture(sphere_avatar, v, f, 256, progress=False)
+    mesh = BakedMesh(v, f, np.zeros((V, N_EXPR, 3)), np.zeros((V, N_POSE_FEATURES, 3)), W, np.full((V, 3), 0.7),
+                     texture=texture)
+    source = HeadDrivenSource("textured-sphere", mesh, test_spec)
+    source.set_lighting("sh", SH_LIGHT)
+    return source

@@ -16,7 +16,7 @@ from viewer.window import ViewerApp
 
 
 def _args(tmp_path, sequence=None):
-    return Namespace(view="mesh", implicit_channel="rgb", implicit_res=32, out_dir=str(tmp_path), size=(96, 64),
+    return Namespace(view="mesh", implicit_channel="rgb", implicit_res=32, implicit_max=0, out_dir=str(tmp_path), size=(96, 64),
                      sequence=sequence, fps=10.0)
 
 
@@ -102,3 +102,22 @@ def test_training_distribution_gives_histograms_and_wider_ranges(tmp_path, gl_ct
     lo, hi = app.ranges["expr0"]
     assert lo <= 1.5 - 3.0 and hi >= 1.5 + 3.0  # twice the training half-width around its middle
     assert dist.histogram("expr0", lo, hi, bins=8).sum() > 0
+
+
+@pytest.mark.gl
+def test_the_view_switch_and_what_the_panel_says(tmp_path, gl_ctx, textured_sphere, test_source):
+    """The panel's view combo sets app.view (VIEWS has 'albedo'); the mesh line names texture and light."""
+    from viewer.gpu_renderer import VIEWS
+
+    assert "albedo" in VIEWS
+    app = ViewerApp(textured_sphere, Renderer(gl_ctx, textured_sphere), AvatarState(), OrbitCamera(), None,
+                    _args(tmp_path))
+    assert app.mesh_text().endswith("256 px texture, the avatar's learned SH light")
+    frames = {}
+    for view in ("mesh", "albedo", "normals"):
+        app.view = view
+        app.renderer.render(app.view, app.state, app.camera, (64, 48))
+        frames[view] = app.renderer.read_pixels()
+    assert len({f.tobytes() for f in frames.values()}) == 3
+    plain = ViewerApp(test_source, Renderer(gl_ctx, test_source), AvatarState(), OrbitCamera(), None, _args(tmp_path))
+    assert plain.mesh_text().endswith("vertex colours, fixed lights")

@@ -15,6 +15,8 @@ from viewer.params import AvatarState, apply_sets
 from viewer.gpu_renderer import Renderer
 
 MESH_RES = 32
+FACES = 800  # the marching cubes give ~2000: decimated
+TEXTURE = 64  # texels: the bake's path at a test's cost
 
 
 @pytest.fixture(scope="module")
@@ -37,9 +39,36 @@ def ckpt(tmp_path_factory, test_spec):
 
 @pytest.fixture(scope="module")
 def source(ckpt):
-    src = load_checkpoint_source(ckpt, mesh_resolution=MESH_RES)
+    src = load_checkpoint_source(ckpt, mesh_resolution=MESH_RES, texture_size=TEXTURE, mesh_faces=FACES)
     yield src
     src.close()
+
+
+def test_the_mesh_view_is_textured_lit_by_the_learned_light_and_cached(ckpt, source):
+    from imavatar.morphable.builtin.cache import cache_dir
+    from viewer.checkpoint import CheckpointSource
+
+    trained = load_trained_avatar(ckpt)
+    avatar = trained.avatar
+    mesh = source.mesh()
+    assert mesh.texture is not None and mesh.texture.size == TEXTURE
+    assert source.lighting == "sh"
+    np.testing.assert_allclose(source.sh_light, avatar.texture.shading.coeffs.detach().numpy())
+    assert 0.8 * FACES < len(mesh.faces) < 1.2 * FACES  # decimated
+    cached = list(cache_dir().glob(f"viewer-*-mesh{MESH_RES}-faces{FACES}-tex{TEXTURE}-*.npz"))
+    assert len(cached) == 1
+    again = CheckpointSource(trained, ckpt, MESH_RES, texture_size=TEXTURE, mesh_faces=FACES)  # from the cache
+    try:
+        np.testing.assert_array_equal(again.mesh().texture.albedo, mesh.texture.albedo)
+        np.testing.assert_array_equal(again.mesh().vertices, mesh.vertices)
+    finally:
+        again.close()
+    plain = CheckpointSource(trained, ckpt, MESH_RES, texture_size=0, mesh_faces=FACES)  # per-vertex colours
+    try:
+        assert plain.mesh().texture is None and plain.lighting == "fixed"
+        np.testing.assert_array_equal(plain.mesh().faces, mesh.faces)
+    finally:
+        plain.close()
 
 
 @pytest.mark.gl

@@ -71,6 +71,8 @@ def _run(capsys, argv):
     (["--set", "jaw_pitch=open"], ["jaw_pitch", "'open' is not a number"]),
     (["--camera", "1,2"], ["--camera", "yaw,pitch,dist"]),
     (["--implicit-res", "2"], ["--implicit-res"]),
+    (["--implicit-max", "3"], ["--implicit-max", "0 (the view's size)"]),
+    (["--texture-size", "7"], ["--texture-size", "0 (per-vertex colours)"]),
 ])
 def test_bad_arguments_give_one_clear_line(capsys, tmp_path, spec_file, argv, fragments):
     rc, err = _run(capsys, [str(spec_file), "--headless", "--out", str(tmp_path / "x.png")] + argv)

@@ -79,7 +79,7 @@ def test_moving_renders_coarse_only_then_refines_when_idle(test_source, view):
         assert _run_until(prog, _state(0.4), view, False, lambda: prog.latest().level == 2)
         sizes = [size for e0, size in src.calls if e0 == pytest.approx(0.4)]
         assert sizes == [(8, 8), (16, 16), (32, 32)]
-        assert prog.status() == "ready" and prog.cancelled == 0
+        assert prog.status() == f"ready 32x32 px in {prog.latest().seconds:.1f} s" and prog.cancelled == 0
     finally:
         prog.close()
 
@@ -122,3 +122,46 @@ def test_a_source_without_implicit_view(test_source, view):
     prog.update(_state(1.0), view, False)
     assert prog.status() == "unavailable" and prog.latest() is None and not prog.busy()
     prog.close()
+
+
+def test_refinement_levels_go_past_128_to_the_view_size():
+    from viewer.implicit import refinement_levels
+
+    assert refinement_levels((900, 720)) == (32, 64, 128, 256, 512, 900)
+    assert refinement_levels((1024, 600)) == (32, 64, 128, 256, 512, 1024)  # a power of two is not repeated
+    assert refinement_levels((900, 720), cap=300) == (32, 64, 128, 256, 300)
+    assert refinement_levels((100, 80)) == (32, 64, 100)  # never finer than the view
+    assert refinement_levels((640, 480), full=64) == (16, 32, 64, 128, 256, 512, 640)
+
+
+def test_still_input_refines_up_to_the_view_size_and_says_so(test_source):
+    from viewer.implicit import refinement_levels
+
+    src = TimedSource(test_source, seconds_per_kpx=0.0)
+    view = OrbitCamera().view((300, 200))
+    prog = ProgressiveImplicit(src, levels=lambda size: refinement_levels(size, full=64), idle_delay=0.0)
+    try:
+        assert prog.levels == ()  # known once a view is on screen
+        assert _run_until(prog, _state(1.0), view, False, lambda: prog.latest() is not None and prog.latest().final)
+        assert prog.levels == (16, 32, 64, 128, 256, 300)
+        assert [size for _, size in src.calls] == [(16, 11), (32, 21), (64, 43), (128, 85), (256, 171), (300, 200)]
+        res = prog.latest()
+        assert res.resolution == (300, 200) and prog.status() == f"ready 300x200 px in {res.seconds:.1f} s"
+        # a larger view: the same state refines on to the new size
+        big = OrbitCamera().view((600, 400))
+        assert _run_until(prog, _state(1.0), big, False, lambda: prog.latest().resolution == (600, 400))
+        assert prog.levels[-1] == 600
+    finally:
+        prog.close()
+
+
+def test_the_status_shows_the_level_in_progress_and_the_image_shown(test_source):
+    src = TimedSource(test_source, seconds_per_kpx=0.5)
+    view = OrbitCamera().view((64, 64))
+    prog = ProgressiveImplicit(src, levels=(8, 64), idle_delay=0.0)
+    try:
+        assert _run_until(prog, _state(1.0), view, False, lambda: prog.latest() is not None
+                          and "rendering 64x64 px (level 2/2" in prog.status())
+        assert prog.status().endswith(f"; showing 8x8 px in {prog.latest().seconds:.1f} s")
+    finally:
+        prog.close()

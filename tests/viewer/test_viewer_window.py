@@ -82,7 +82,7 @@ def test_window_slider_screenshot_and_headless_parity(display, tmp_path, spec_fi
     env = {**os.environ, "DISPLAY": display}
     status = tmp_path / "status.json"
     proc = subprocess.Popen([sys.executable, "-m", "viewer.app", str(spec_file), "--view", "side", "--size", "1000x600",
-                             "--implicit-res", "64", "--out-dir", str(tmp_path), "--status-file", str(status)],
+                             "--implicit-res", "64", "--implicit-max", "64", "--out-dir", str(tmp_path), "--status-file", str(status)],
                             cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
     try:
         first = _status(status, lambda d: "expr0" in d["rects"] and d["implicit"].startswith("ready"))
