@@ -27,6 +27,7 @@ def build_parser() -> argparse.ArgumentParser:
     from imavatar.morphable.named import NAMES_SUMMARY
 
     from .checkpoint import MESH_FACES, MESH_RESOLUTION, TEXTURE_SIZE
+    from .drive_options import add_drive_arguments
     from .gpu_renderer import IMPLICIT_CHANNELS, VIEWS
 
     p = argparse.ArgumentParser(prog="imavatar-view", description=DESCRIPTION.format(names=NAMES_SUMMARY),
@@ -65,6 +66,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--implicit-channel", choices=IMPLICIT_CHANNELS, default="rgb", help="implicit view shows rgb or normals")
     p.add_argument("--out-dir", default=".", help="window: folder for screenshots, recordings and exported meshes")
     add_trust_option(p)
+    add_drive_arguments(p)
     p.add_argument("--status-file", help=argparse.SUPPRESS)  # window: JSON of widget values and rects (tests)
     return p
 
@@ -105,12 +107,23 @@ def run(args) -> int:
     limit_torch_threads()
     sets = parse_sets(args.set)  # before loading anything: a typo fails fast
     camera = parse_camera(args.camera)
-    source = open_source(args.src, args.flame, args.mesh_res, trust=args.trust_checkpoint,
-                         texture_size=args.texture_size, mesh_faces=args.mesh_faces)
+    drive = _open_drive(args)  # a missing camera or face mesh fails before the avatar loads
+    try:
+        source = open_source(args.src, args.flame, args.mesh_res, trust=args.trust_checkpoint,
+                             texture_size=args.texture_size, mesh_faces=args.mesh_faces)
+    except BaseException:
+        if drive is not None:
+            drive.close()
+        raise
     try:
         camera.focal = framing_focal(source.mesh().vertices)
         base = apply_sets(AvatarState(), sets)
         distribution = distribution_from_sequence(args.distribution) if args.distribution else source.training_distribution()
+        if args.headless and drive is not None:
+            from .drive_headless import run_drive_headless
+
+            args.size = args.size or (512, 512)
+            return run_drive_headless(args, source, camera, sets, drive)
         if args.headless:
             from .headless import run_headless
 
@@ -119,9 +132,20 @@ def run(args) -> int:
         from .window import run_window
 
         args.size = args.size or (1280, 720)
-        return run_window(args, source, base, camera, distribution)
+        return run_window(args, source, base, camera, distribution, drive)
     finally:
         source.close()
+        if drive is not None:
+            drive.close()  # the thread and the mediapipe process end with the viewer, Ctrl-C included
+
+
+def _open_drive(args):
+    """--drive SOURCE -> a DriveSession (opened, not started), or None."""
+    from .drive_options import drive_options
+    from .drive_thread import open_drive
+
+    options = drive_options(args)
+    return None if options is None else open_drive(options, args.src)
 
 
 def main(argv: list[str] | None = None) -> int:

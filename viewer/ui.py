@@ -3,6 +3,7 @@ from __future__ import annotations
 
 from imgui_bundle import ImVec2, ImVec4, imgui
 
+from .drive_panel import draw_drive_section
 from .params import EXPR_NAMES
 from .gpu_renderer import IMPLICIT_CHANNELS, VIEWS
 
@@ -97,6 +98,7 @@ def draw_panel(app) -> None:
     imgui.begin("imavatar-view", None, flags)
     _remember_window(app)
     _view_section(app)
+    draw_drive_section(app)
     _expression_section(app)
     _pose_section(app)
     _camera_section(app)

@@ -79,6 +79,7 @@ class ViewerApp:
             if training is not None:
                 self.histograms[name] = (distribution.histogram(name, *self.ranges[name], bins=HIST_BINS), training)
         self.expr_std = distribution.expression.std(0) if distribution is not None else None
+        self.drive = None  # viewer/drive_panel.DriveLink while a face drives the avatar (--drive)
         # sequence playback
         self.player = None
         self.overrides: dict[str, float] = {}
@@ -92,7 +93,7 @@ class ViewerApp:
     # ------------------------------------------------------------- parameters
     def set_param(self, name: str, value: float) -> None:
         self.state.set(name, float(value))
-        if self.player is not None:
+        if self.player is not None or self.drive is not None:
             self.overrides[name] = float(value)
 
     def reset_all(self) -> None:
@@ -134,6 +135,8 @@ class ViewerApp:
     def tick(self, now: float) -> None:
         if self.player is not None and self.player.tick(now):
             self._follow_sequence()
+        if self.drive is not None:
+            self.drive.follow(self)
 
     # ----------------------------------------------------------------- output
     def screenshot(self) -> None:
@@ -207,6 +210,7 @@ class ViewerApp:
             "implicit": self.implicit_text(), "mesh": self.mesh_text(), "last_screenshot": self.last_screenshot,
             "last_export": self.last_export, "playing": bool(self.player and self.player.playing),
             "sequence_frame": self.player.frame if self.player else None,
+            "drive": self.drive.status() if self.drive else None,
         }
 
 
@@ -236,8 +240,9 @@ def _camera_input(app: ViewerApp, imgui) -> bool:
 
 
 def run_window(args, source: AvatarSource, state: AvatarState, camera: OrbitCamera,
-               distribution: ParameterDistribution | None) -> int:
-    """Open the window, then poll, update, draw and swap until it closes (or SIGTERM)."""
+               distribution: ParameterDistribution | None, drive=None) -> int:
+    """Open the window, then poll, update, draw and swap until it closes (or SIGTERM).
+    drive: a viewer/drive_thread.DriveSession (opened, not started) the avatar follows."""
     check_display()
     from imgui_bundle import imgui  # before glfw: both ship a libglfw, imgui_bundle picks the right one
 
@@ -256,6 +261,11 @@ def run_window(args, source: AvatarSource, state: AvatarState, camera: OrbitCame
         _start_imgui(imgui, window)
         renderer = Renderer(ctx, source, samples=args.samples)
         app = ViewerApp(source, renderer, state, camera, distribution, args, on_result=glfw.post_empty_event)
+        if drive is not None:
+            from .drive_panel import DriveLink
+
+            drive.on_result = glfw.post_empty_event  # each driver step wakes the loop: no polling
+            app.drive = DriveLink(drive.start())
         status_path = Path(args.status_file) if args.status_file else None
         stop = {"now": False}
 
@@ -277,14 +287,17 @@ def run_window(args, source: AvatarSource, state: AvatarState, camera: OrbitCame
                 _draw(app, renderer, ctx, imgui, fb, panel, moving)
                 app.frame_ms = 0.9 * app.frame_ms + 100 * (time.perf_counter() - now)
                 glfw.swap_buffers(window)
+                shown = app.drive is not None and app.drive.drawn()  # a new driver step is on screen
                 frame += 1
-                if status_path is not None and frame % STATUS_EVERY == 0:
+                if status_path is not None and (frame % STATUS_EVERY == 0 or shown):
                     _write_json(status_path, app.status(frame))
         finally:
             signal.signal(signal.SIGTERM, previous)
             if app.recorder is not None:
                 app.recorder.close()
             app.progressive.close()
+            if app.drive is not None:
+                app.drive.close()
             if status_path is not None:
                 _write_json(status_path, {**app.status(frame), "closed": True})
             _stop_imgui(imgui)

@@ -32,12 +32,7 @@ def add_arguments(parser) -> None:
                      help="the head the driver's face is fitted with (default builtin:space, its shape fitted)")
     who.add_argument("--flame", default=None, metavar="generic_model.pkl",
                      help="fit the driver with your FLAME model (for avatars trained with FLAME)")
-    parser.add_argument("--driver-data", default=None, metavar="DIR",
-                        help="a dataset of the driver from `imavatar preprocess`: its shape instead of a batch fit "
-                             "of the first frames")
-    parser.add_argument("--focal", type=float, default=None,
-                        help="camera focal length / the frame's shorter side (default 1.1: a webcam)")
-    add_config_arguments(parser, defaults(), rename=RENAME, only=OPTIONS)
+    add_driver_options(parser)
     parser.add_argument("--max-frames", type=int, default=None, metavar="N", help="stop after N frames")
     parser.add_argument("--no-images", action="store_true",
                         help="skip DIR/image and DIR/mask (then `imavatar render --data DIR` cannot replay it)")
@@ -51,6 +46,16 @@ def add_arguments(parser) -> None:
     add_trust_option(parser)
     parser.add_argument("--overwrite", action="store_true", help="replace an earlier output of this command")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def add_driver_options(parser) -> None:
+    """--driver-data, --focal and DriveConfig's flags (also the viewer's, with its --drive)."""
+    parser.add_argument("--driver-data", default=None, metavar="DIR",
+                        help="a dataset of the driver from `imavatar preprocess`: its shape instead of a batch fit "
+                             "of the first frames")
+    parser.add_argument("--focal", type=float, default=None,
+                        help="camera focal length / the frame's shorter side (default 1.1: a webcam)")
+    add_config_arguments(parser, defaults(), rename=RENAME, only=OPTIONS)
 
 
 class MeshView:

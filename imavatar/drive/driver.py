@@ -150,6 +150,17 @@ class Driver:
         self._pending = []
         return steps
 
+    # ------------------------------------------------------------------ live controls (a window's panel)
+    def restart_neutral(self) -> None:
+        """Take the driver's neutral again: the mean over the next neutral_seconds of frames with a face."""
+        self.neutral, self._neutral_start, self._neutral_frames = None, None, []
+
+    def set_filter(self, params: OneEuroParams) -> None:
+        """New One Euro parameters from the next frame on (the filter keeps its state)."""
+        self.cfg.filter = params.check()
+        if self._filter is not None:
+            self._filter.params = self.cfg.filter
+
     # ------------------------------------------------------------------ out to the avatar
     def driver_neutral(self) -> Neutral:
         """The driver's neutral: the mean over its first neutral_seconds with a face (while that

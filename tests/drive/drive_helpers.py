@@ -1,6 +1,6 @@
-"""Shared by the drive tests: whether an interpreter with mediapipe exists (tests that need one skip
-without it: scripts/setup_preprocess.sh creates .venv-preprocess), a process-liveness check, and a short
-rendered video of a known head."""
+"""Shared by the drive tests (and the viewer's drive tests): whether an interpreter with mediapipe exists
+(tests that need one skip without it: scripts/setup_preprocess.sh creates .venv-preprocess), a
+process-liveness check, and a short rendered video of a known head."""
 from __future__ import annotations
 
 import glob
@@ -50,3 +50,25 @@ def padded(image: np.ndarray, width: int) -> np.ndarray:
     x0 = (width - S) // 2
     frame[:, x0:x0 + S] = image
     return frame
+
+
+RES, WIDTH, FRAMES = 192, 256, 12
+
+
+def rendered_video(out: Path) -> tuple[Path, Path, np.ndarray]:
+    """builtin:0's synthetic test frames at 192 px in folder `out` -> (their sequence folder, those frames in
+    the middle of a 256 x 192 mp4, its frames [N, 192, 256, 3])."""
+    from PIL import Image
+
+    from imavatar.data.synth import SynthConfig, generate
+    from imavatar.morphable.subject import resolve_subject
+    from imavatar.video_writer import write_mp4
+
+    generate(out / "data", resolve_subject("builtin:0"), SynthConfig(resolution=RES, train_frames=1, test_frames=FRAMES,
+                                                                     supersample=1), overwrite=True, progress=False)
+    seq = out / "data" / "test"
+    frames = np.stack([padded(np.array(Image.open(seq / "image" / f"{k}.png").convert("RGB")), WIDTH)
+                       for k in range(1, FRAMES + 1)])
+    video = out / "face.mp4"
+    write_mp4(video, frames, fps=25)  # 256 x 192: no padding
+    return seq, video, frames

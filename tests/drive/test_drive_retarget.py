@@ -95,3 +95,19 @@ def test_relative_mode_rests_the_avatar_on_its_neutral(sequence):
     d_expr, d_pose, _ = out[5].driver_parameters()
     np.testing.assert_allclose(out[5].expression, 0.3 + d_expr - neutral.expression, atol=1e-5)
     np.testing.assert_allclose(out[5].pose[6:9], d_pose[6:9] - neutral.pose[6:9], atol=1e-6)
+
+
+def test_the_neutral_can_be_taken_again_while_driving(sequence):
+    head, K, uv, expr, pose = sequence
+    driver = Driver(head, K, _config("relative"))
+    for i in range(6):
+        driver.step_keypoints(uv[i], i / 25)
+    first = driver.driver_neutral()
+    driver.restart_neutral()  # the window's "neutral now": the next 0.1 s (frames 6, 7, 8) from here
+    later = [s for i in range(6, 10) for s in driver.step_keypoints(uv[i], i / 25)]
+    neutral = driver.driver_neutral()
+    window = [s.driver_parameters() for s in later[:3]]
+    np.testing.assert_allclose(neutral.expression, np.mean([f[0] for f in window], 0), atol=1e-6)
+    assert np.abs(neutral.expression - first.expression).max() > 1e-3  # a different face: a different neutral
+    d_expr, _, _ = later[3].driver_parameters()
+    np.testing.assert_allclose(later[3].expression, d_expr - neutral.expression, atol=1e-5)
