@@ -60,9 +60,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--mesh-faces", type=int, default=MESH_FACES, metavar="N",
                    help=f"checkpoints: the mesh is decimated to about N faces, more where the surface curves "
                         f"(default {MESH_FACES}; 0: every face of the marching cubes)")
-    p.add_argument("--texture-size", type=int, default=TEXTURE_SIZE, metavar="PX",
+    p.add_argument("--texture-size", type=int, default=None, metavar="PX",
                    help=f"checkpoints: albedo and normal maps of the mesh view, baked from the implicit surface "
-                        f"once per checkpoint and cached (default {TEXTURE_SIZE}; 0: per-vertex colours)")
+                        f"once per checkpoint and cached (default: 8 texels a grid cell of --mesh-res, at most "
+                        f"{TEXTURE_SIZE}; 0: per-vertex colours)")
     p.add_argument("--implicit-channel", choices=IMPLICIT_CHANNELS, default="rgb", help="implicit view shows rgb or normals")
     p.add_argument("--out-dir", default=".", help="window: folder for screenshots, recordings and exported meshes")
     add_trust_option(p)
@@ -101,8 +102,10 @@ def run(args) -> int:
     from .camera import framing_focal, parse_camera
     from .distribution import distribution_from_sequence
     from .params import AvatarState, apply_sets, parse_sets
-    from .checkpoint import open_source
+    from .checkpoint import default_texture_size, open_source
 
+    if args.texture_size is None:  # a coarse mesh gains nothing from a fine texture, and its bake is the slow part
+        args.texture_size = default_texture_size(args.mesh_res)
     _check_numbers(args)
     limit_torch_threads()
     sets = parse_sets(args.set)  # before loading anything: a typo fails fast

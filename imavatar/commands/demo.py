@@ -16,6 +16,8 @@ def add_arguments(parser) -> None:
     add_config_arguments(parser, synth_defaults(), rename={"resolution": "synth_res"}, only=SYNTH_OPTIONS)
     parser.add_argument("--res", type=int, default=128, help="training (and evaluation) resolution")
     parser.add_argument("--eval-frames", type=int, default=20, help="test frames evaluated")
+    parser.add_argument("--mesh-res", type=int, default=128,
+                        help="marching-cubes grid of the meshes and of the viewer's mesh (default 128)")
     parser.add_argument("--no-viewer", action="store_true", help="do not open the viewer even with a display")
     parser.add_argument("--device", default="auto")
 
@@ -30,7 +32,7 @@ def run(args) -> int:
     data = _synthesise(args, out / "data")
     ckpt = _train(args, data, out / "run", device)
     trained = _evaluate(args, ckpt, data, out, device)
-    _meshes(trained.avatar, device, out)
+    _meshes(trained.avatar, device, out, args.mesh_res)
     return _viewer(args, ckpt, out)
 
 
@@ -83,7 +85,7 @@ def _evaluate(args, ckpt, data, out, device):
     return trained
 
 
-def _meshes(avatar, device, out) -> None:
+def _meshes(avatar, device, out, res: int) -> None:
     from imavatar.morphable.params import parse_expression, parse_pose
 
     from ._stages import write_meshes
@@ -91,14 +93,15 @@ def _meshes(avatar, device, out) -> None:
     print("[4/5] meshes")
     smile = avatar.condition(parse_expression(["0=2.0", "1=1.5"])[None].to(device),
                              parse_pose(["jaw=0.3,0,0"])[None].to(device))
-    write_meshes(avatar, out, {"canonical": avatar.canonical_condition(), "expression": smile})
+    write_meshes(avatar, out, {"canonical": avatar.canonical_condition(), "expression": smile}, res)
 
 
 def _viewer(args, ckpt, out) -> int:
     from ._stages import open_viewer, screenshot
 
     print("[5/5] viewer screenshot")
-    if not screenshot(ckpt, out / "viewer.png", ["--set", "expr0=2.0", "--set", "jaw_pitch=0.3"]):
+    if not screenshot(ckpt, out / "viewer.png", ["--set", "expr0=2.0", "--set", "jaw_pitch=0.3",
+                                                 "--mesh-res", str(args.mesh_res)]):
         return 1
     print(f"      {out / 'viewer.png'}")
     open_viewer(ckpt, not args.no_viewer)

@@ -15,7 +15,7 @@ def test_demo_writes_metrics_meshes_and_a_screenshot(tmp_path, capsys, monkeypat
     monkeypatch.delenv("DISPLAY", raising=False)
     out = tmp_path / "demo"
     assert main(["demo", "--out", str(out), "--iters", "3", "--synth-res", "48", "--train-frames", "8",
-                 "--test-frames", "3", "--res", "48", "--eval-frames", "2", "--no-viewer"]) == 0
+                 "--test-frames", "3", "--res", "48", "--eval-frames", "2", "--mesh-res", "32", "--no-viewer"]) == 0
     printed = capsys.readouterr().out
     assert "[5/5] viewer screenshot" in printed and "no display" in printed
     for name in ("metrics.json", "metrics_template.json"):
