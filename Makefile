@@ -10,7 +10,7 @@ export MALLOC_TRIM_THRESHOLD_ := 68719476736
 	bash scripts/setup.sh
 
 # what only the tests need: pytest, Xvfb, Chromium and the npm packages of the browser tests
-.venv/.test-installed: .venv/.installed scripts/setup_test.sh scripts/setup_web.sh
+.venv/.test-installed: .venv/.installed scripts/setup_test.sh scripts/setup_web.sh scripts/setup_three.sh
 	bash scripts/setup_test.sh
 
 setup: .venv/.installed

@@ -10,4 +10,6 @@ source scripts/debian.sh
 need_debian "xvfb xauth xdotool imagemagick" || fail "Debian packages for the window tests (xvfb xauth xdotool imagemagick) are missing"
 .venv/bin/pip install -q -e ".[test,video]" || fail "pip could not install the test extras into .venv"
 bash scripts/setup_web.sh || fail "the browser-test dependencies (Chromium, npm packages) could not be installed (scripts/setup_web.sh)"
+# the export page's tests need three.js where `imavatar export --html` finds it (only a warning in `make setup`)
+bash scripts/setup_three.sh || fail "three.js for the export page could not be installed (scripts/setup_three.sh)"
 touch .venv/.test-installed
