@@ -16,7 +16,9 @@ _MORPHABLE_CORE = ["imavatar.morphable." + m for m in
                    ("spec", "lbs", "params", "named", "head", "flame", "safe_pickle", "subdivide")]
 _VIEWER = ["viewer." + m for m in (
     "params", "camera", "geometry", "shading", "sequence", "distribution", "reference_raster", "source", "render_worker",
-    "checkpoint", "gpu_renderer", "implicit", "output", "headless", "ui", "window", "app", "__main__")]
+    "checkpoint", "gpu_renderer", "implicit", "output", "headless", "drive_thread", "drive_headless")]
+# the window's modules come after `imavatar drive`, whose flags --drive shares
+_VIEWER_WINDOW = ["viewer." + m for m in ("drive_options", "widgets", "drive_panel", "ui", "window", "app", "__main__")]
 
 LAYERS = [
     ["imavatar", "imavatar.errors", "imavatar.gl", "imavatar.mesh_utils", "imavatar.video_writer"],
@@ -41,6 +43,7 @@ LAYERS = [
     ["viewer"],
     *[[m] for m in _VIEWER],
     ["imavatar.commands.drive"],  # renders with the viewer's headless mesh view, so it comes after the viewer
+    *[[m] for m in _VIEWER_WINDOW],
 ]
 
 

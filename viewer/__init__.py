@@ -16,5 +16,10 @@ Modules, each importing only the ones before it:
                                       (its programs in shaders/, loaded by imavatar/gl.py)
   implicit                            progressive off-thread implicit renders (state machine)
   output                              screenshots, recordings, posed-mesh export
-  headless, ui, window, app           the two surfaces (EGL / GLFW window) and the command line
+  headless                            the EGL surface
+  drive_thread, drive_headless        a face driving the avatar (imavatar/drive) off the render loop;
+                                      every frame of a video, headless
+  drive_options                       --drive's flags (shared with `imavatar drive`)
+  widgets, drive_panel, ui            the panel's helpers, its Drive section, the whole panel
+  window, app                         the GLFW window and the command line
 """

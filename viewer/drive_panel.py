@@ -173,7 +173,7 @@ def draw_drive_section(app) -> None:
     """The "Drive" panel section (only while driving)."""
     from imgui_bundle import ImVec2, imgui
 
-    from .ui import _remember
+    from .widgets import remember as _remember
 
     link = getattr(app, "drive", None)
     if link is None or not imgui.collapsing_header("Drive", imgui.TreeNodeFlags_.default_open):

@@ -6,6 +6,7 @@ from imgui_bundle import ImVec2, ImVec4, imgui
 from .drive_panel import draw_drive_section
 from .params import EXPR_NAMES
 from .gpu_renderer import IMPLICIT_CHANNELS, VIEWS
+from .widgets import remember as _remember
 
 PANEL_WIDTH = 380  # the panel is a fixed column on the left; the view fills the rest of the window
 SLIDER_WIDTH = 170.0
@@ -18,11 +19,6 @@ RANGE_COLOUR = ImVec4(0.95, 0.75, 0.3, 0.9)
 
 def _u32(colour: ImVec4) -> int:
     return imgui.color_convert_float4_to_u32(colour)
-
-
-def _remember(app, name: str) -> None:
-    lo, hi = imgui.get_item_rect_min(), imgui.get_item_rect_max()
-    app.rects[name] = [lo.x, lo.y, hi.x, hi.y]
 
 
 def _histogram_strip(app, name: str, x0: float, width: float) -> None:
