@@ -43,12 +43,13 @@ TARGETS = {"window_fps": (">=", 25.0), "latency_ms": ("<=", 100.0)}
 
 def xvfb():
     """A private Xvfb server -> (process, ':N')."""
-    r, w = os.pipe()
-    proc = subprocess.Popen(["Xvfb", "-displayfd", str(w), "-screen", "0", "1600x900x24", "-nolisten", "tcp"],
-                            pass_fds=(w,), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    os.close(w)
-    with os.fdopen(r) as f:
-        return proc, f":{f.readline().strip()}"
+    from viewer.xvfb import start_xvfb
+
+    proc, display = start_xvfb(1600, 900)
+    if display is None:
+        proc.kill()
+        raise SystemExit("Xvfb did not start")
+    return proc, display
 
 
 def window_samples(args, extra: list[str], display: str, work: Path, sample, seconds: float) -> list[dict]:

@@ -34,17 +34,14 @@ def slider_sets(frame: dict) -> list[str]:
 
 
 def start_xvfb() -> tuple[subprocess.Popen, str]:
-    """A private Xvfb server; it picks a free display number and reports it on a pipe."""
-    r, w = os.pipe()
-    proc = subprocess.Popen(["Xvfb", "-displayfd", str(w), "-screen", "0", f"{SIZE[0]}x{SIZE[1] + 80}x24",
-                             "-nolisten", "tcp"], pass_fds=(w,), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    os.close(w)
-    with os.fdopen(r) as f:
-        number = f.readline().strip()
-    if not number:
+    """A private Xvfb server the size of the window plus its title bar."""
+    from viewer.xvfb import start_xvfb as private_xvfb
+
+    proc, display = private_xvfb(SIZE[0], SIZE[1] + 80)
+    if display is None:
         proc.kill()
         raise SystemExit("Xvfb did not start")
-    return proc, f":{number}"
+    return proc, display
 
 
 def wait_until_ready(viewer: subprocess.Popen, status: Path, timeout_s: float) -> None:

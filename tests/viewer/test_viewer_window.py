@@ -31,15 +31,12 @@ pytestmark = [pytest.mark.gl,
 @pytest.fixture
 def display():
     """A private Xvfb server; it picks a free display number and reports it on a pipe."""
-    r, w = os.pipe()
-    proc = subprocess.Popen(["Xvfb", "-displayfd", str(w), "-screen", "0", "1280x800x24", "-nolisten", "tcp"],
-                            pass_fds=(w,), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    os.close(w)
-    with os.fdopen(r) as f:
-        number = f.readline().strip()
+    from viewer.xvfb import start_xvfb
+
+    proc, display = start_xvfb(1280, 800)
     try:
-        assert number, "Xvfb did not start"
-        yield f":{number}"
+        assert display, "Xvfb did not start"
+        yield display
     finally:
         proc.terminate()
         proc.wait(timeout=10)
