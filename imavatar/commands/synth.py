@@ -30,9 +30,17 @@ def run(args) -> int:
 
     spec = resolve_subject(args.subject, args.flame)
     cfg = config_from_args(args, defaults())
-    summary = generate(args.out, spec, cfg, overwrite=args.overwrite, progress=not args.quiet)
+    paint = None
+    if cfg.texture == "photo":  # the face mesh that fits the photo is preprocess's
+        from ..preprocess.photo_texture import painter
+        paint = painter(cfg.photo, progress=not args.quiet)
+    summary = generate(args.out, spec, cfg, overwrite=args.overwrite, progress=not args.quiet, painter=paint)
     print(f"subject {summary['subject']} (detail {summary['detail']}), {cfg.resolution}x{cfg.resolution} px, "
           f"{summary['seconds']:.1f} s")
+    if "texture" in summary:
+        t = summary["texture"]
+        print(f"photo texture from {t['photo']}: landmarks fitted to {t['fit_error_px']:.2f} px of a {t['crop_px']} px "
+              f"crop, {100 * t['painted']:.0f}% of the head painted from it -> {summary['out']}/photo_fit.png")
     for name, s in summary["splits"].items():
         print(f"  {name:5s} {s['frames']:5d} frames  -> {s['path']}")
         print(f"        expression norm {s['expression_norm'][0]:.2f}..{s['expression_norm'][1]:.2f}  "

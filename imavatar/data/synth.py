@@ -20,6 +20,7 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 import torch
@@ -33,12 +34,14 @@ from ..morphable.spec import HeadSpec
 from . import images as io
 from .camera import DEFAULT_DISTANCE, default_world_mat, intrinsics_matrix, pixels_to_keypoints, project
 from .format import JSON_NAME, Frame, Sequence, bbox_from_keypoints, write_sequence
+from .albedo import DenseAlbedo, write_albedo
 from .output import replace_own_folder
 from .gt_render import MeshRasterizer
 from .trajectory import MotionConfig, extrapolation_trajectory, magnitudes, train_trajectory
 
 MARKER = "synthetic"  # top-level json key that marks a folder written by this generator
 SYNTH_DETAIL = DETAIL_LEVELS + ("volume",)
+TEXTURES = ("procedural", "photo")
 VOLUME_FILL = 0.75  # a volume subject's frame is the head's at fill x this: shoulders and hair fit
 
 
@@ -64,6 +67,12 @@ class SynthConfig:
     """full: the subject has identity, skin relief and hair the head lacks (the data still names the head as
     its subject); volume: full plus thick hair, sometimes a beard, and a torso with a collar, framed wider;
     none: render the head itself (the commands' default is full)"""
+    texture: str = choice("procedural", TEXTURES)
+    """procedural: the head's smooth colours; photo: a photograph's skin, eyes, lips and hair projected onto
+    the subject through a landmark fit of it (--photo; the face mesh of `imavatar preprocess` finds the
+    landmarks), on the head subdivided once more, with the photo's colours carried to what it does not show"""
+    photo: str = ""
+    """the portrait --texture photo projects (a JPEG or PNG with one face; empty: scikit-image's astronaut)"""
     motion: MotionConfig = field(default_factory=MotionConfig)
     """the trajectories' ranges"""
 
@@ -104,8 +113,9 @@ def face_label_colors(faces: np.ndarray, labels: np.ndarray) -> np.ndarray:
 
 def render_sequence(seq_dir: Path, head, expression: np.ndarray, pose: np.ndarray,
                     intrinsics: np.ndarray, rasterizer: MeshRasterizer, cfg: SynthConfig, meta: dict,
-                    write_meshes: bool, progress: bool = True) -> Sequence:
-    """Pose, render and write every frame of one sequence; -> the written Sequence."""
+                    write_meshes: bool, progress: bool = True, albedo: DenseAlbedo | None = None) -> Sequence:
+    """Pose, render and write every frame of one sequence; -> the written Sequence. With `albedo` the
+    images, masks, normals and depths are of its finer mesh (the same surface); labels and meshes the head's."""
     from tqdm import tqdm
 
     n, S = len(expression), cfg.resolution
@@ -113,6 +123,7 @@ def render_sequence(seq_dir: Path, head, expression: np.ndarray, pose: np.ndarra
     K = intrinsics_matrix(torch.from_numpy(intrinsics), S)
     faces = head.faces.numpy()
     colors = head.colors.numpy()
+    render_faces, render_colors = (faces, colors) if albedo is None else (albedo.faces, albedo.render_colors)
     label_colors = face_label_colors(faces, subject_labels(head))  # the true classes
     corners, corner_faces = faces.ravel(), np.arange(faces.size).reshape(-1, 3)  # the unshared label mesh
     mags = magnitudes(expression, pose)
@@ -129,7 +140,8 @@ def render_sequence(seq_dir: Path, head, expression: np.ndarray, pose: np.ndarra
         for b in range(B):
             i = start + b
             k = i + 1  # 1-indexed file names
-            r = rasterizer.render(verts[b], faces, colors, world_mat.numpy(), K.numpy())
+            render_verts = verts[b] if albedo is None else albedo.vertices(verts[b])
+            r = rasterizer.render(render_verts, render_faces, render_colors, world_mat.numpy(), K.numpy())
             io.write_png(seq_dir / "image" / f"{k}.png", io.to_uint8(r.rgb))
             io.write_png(seq_dir / "mask" / f"{k}.png", r.mask.astype(np.uint8) * 255)
             io.write_png(seq_dir / "normal" / f"{k}.png", io.encode_normals(r.normal, r.mask))
@@ -154,9 +166,20 @@ def render_sequence(seq_dir: Path, head, expression: np.ndarray, pose: np.ndarra
     return seq
 
 
+def head_part(subject) -> tuple[int, np.ndarray]:
+    """(the number of head vertices, which come first, and the head's faces in its full connectivity) of a
+    rendered subject: a VolumeSubject's hair and torso follow its head's vertices."""
+    if isinstance(subject, VolumeSubject):
+        return subject.n_head, subject.head.faces.numpy()
+    return len(subject.colors), subject.faces.numpy()
+
+
 def generate(out_dir: str | Path, spec: HeadSpec, cfg: SynthConfig | None = None, overwrite: bool = False,
-             progress: bool = True) -> dict:
-    """Write <out_dir>/train and <out_dir>/test; -> a summary (paths, ranges, seconds)."""
+             progress: bool = True, painter: Callable | None = None) -> dict:
+    """Write <out_dir>/train and <out_dir>/test; -> a summary (paths, ranges, seconds).
+
+    painter(subject, out_dir) -> (DenseAlbedo, meta dict) paints the subject for --texture photo
+    (preprocess/photo_texture.py: the face mesh that finds the photo's landmarks is a later layer)."""
     cfg = cfg or SynthConfig()
     if cfg.resolution < 8:
         raise ImavatarError(f"synth: --res must be >= 8 pixels, got {cfg.resolution}")
@@ -164,6 +187,10 @@ def generate(out_dir: str | Path, spec: HeadSpec, cfg: SynthConfig | None = None
         raise ImavatarError(f"synth: need at least one train and one test frame, got "
                             f"{cfg.train_frames} and {cfg.test_frames}")
     check_choices(cfg)
+    if cfg.texture == "photo" and painter is None:
+        raise ImavatarError("synth: --texture photo needs a painter (imavatar.preprocess.photo_texture.painter)")
+    if cfg.photo and cfg.texture != "photo":
+        raise ImavatarError(f"synth: --photo {cfg.photo} is only used with --texture photo")
     if not spec.has_landmarks:  # every frame records the subject's 68 keypoints
         raise ImavatarError(f"synth: {spec.missing_landmarks('a dataset (its keypoints)')}")
     t0 = time.perf_counter()
@@ -181,20 +208,29 @@ def generate(out_dir: str | Path, spec: HeadSpec, cfg: SynthConfig | None = None
         if cfg.detail == "volume":
             detail_meta["detail"]["hair_style"] = subject.params.style
             detail_meta["detail"]["beard_mm"] = round(subject.params.beard * 1000, 1)
+    albedo, levels = None, (0 if subject is head else 1)  # midpoint levels of the subject's head over the template's
+    for name in ("train", "test"):  # refuse before painting or writing anything
+        _prepare_dir(out / name, overwrite)
+    if cfg.texture == "photo":
+        albedo, texture_meta = painter(subject, out)
+        levels += albedo.extra
+        detail_meta["texture"] = texture_meta
     motions = {
         "train": train_trajectory(cfg.train_frames, np.random.default_rng([cfg.seed, 0]), cfg.motion),
         "test": extrapolation_trajectory(cfg.test_frames, np.random.default_rng([cfg.seed, 1]), cfg.motion),
     }
     summary: dict = {"out": str(out), "subject": spec.name, "detail": cfg.detail, "splits": {}}
-    for name in motions:  # refuse before writing anything
-        _prepare_dir(out / name, overwrite)
+    if "texture" in detail_meta:
+        summary["texture"] = detail_meta["texture"]
     with MeshRasterizer(cfg.resolution, supersample=cfg.supersample) as rasterizer:
         for name, (expr, pose) in motions.items():
             seq_dir = out / name
             meta = {"split": name, "subject": spec.name, "seed": cfg.seed, "resolution": cfg.resolution,
                     "supersample": cfg.supersample, "motion": cfg.motion.to_json(), **detail_meta}
             render_sequence(seq_dir, subject, expr, pose, intrinsics, rasterizer, cfg, meta,
-                            write_meshes=name == "test", progress=progress)
+                            write_meshes=name == "test", progress=progress, albedo=albedo)
+            if albedo is not None:
+                write_albedo(seq_dir, albedo.colors, levels, spec.num_vertices)
             mags = magnitudes(expr, pose)
             summary["splits"][name] = {"path": str(seq_dir), "frames": len(expr),
                                        **{k: [float(v.min()), float(v.max())] for k, v in mags.items()}}

@@ -1,7 +1,8 @@
 """The template-only floor: the morphable head itself, posed with each frame's parameters, scored
 with exactly the metrics of a trained avatar (evaluate.py).
 
-The head is rasterised with its procedural colours under the synthetic data's lights, its
+The head is rasterised with its procedural colours under the synthetic data's lights (or, where the
+data carries the subject's albedo on a finer mesh, `synth --texture photo`'s albedo.npz, with those), its
 landmarks projected for the keypoint error and its posed mesh compared for the chamfer
 distance. On data rendered from the same head (`synth --detail none`) every error is ~0,
 which checks the metrics themselves; on data with detail the head lacks, these are the
@@ -14,6 +15,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from ..data.albedo import DenseAlbedo, read_albedo
 from ..data.camera import project
 from ..data.gt_render import MeshRasterizer
 from ..morphable.head import MorphableHead
@@ -26,10 +28,11 @@ SUPERSAMPLE = 3  # as the synthetic generator renders: the same head gives the s
 class TemplatePredictor:
     """item (a FrameDataset frame) -> FramePrediction of the posed head."""
 
-    def __init__(self, spec: HeadSpec):
+    def __init__(self, spec: HeadSpec, albedo: DenseAlbedo | None = None):
         self.head = MorphableHead(spec).float()
         self.faces = self.head.faces.numpy()
         self.colors = self.head.colors.numpy()
+        self.albedo = albedo
         self._rasterizers: dict[tuple[int, int], MeshRasterizer] = {}
 
     def _rasterizer(self, H: int, W: int) -> MeshRasterizer:
@@ -43,7 +46,11 @@ class TemplatePredictor:
         out = self.head(item["expression"][None].float(), item["pose"][None].float())
         verts = out.vertices[0].numpy()
         world_mat, K = item["world_mat"].float(), item["K"].float()
-        r = self._rasterizer(H, W).render(verts, self.faces, self.colors, world_mat.numpy(), K.numpy())
+        if self.albedo is None:
+            r = self._rasterizer(H, W).render(verts, self.faces, self.colors, world_mat.numpy(), K.numpy())
+        else:
+            r = self._rasterizer(H, W).render(self.albedo.vertices(verts), self.albedo.faces,
+                                              self.albedo.render_colors, world_mat.numpy(), K.numpy())
         kp = None if out.landmarks is None else project(out.landmarks, world_mat[None], K[None])[0].numpy()
         return FramePrediction(rgb=r.rgb, normal=r.normal, mask=r.mask, keypoints=kp,
                                mesh=lambda: (verts, self.faces))
@@ -59,7 +66,7 @@ def evaluate_template(spec: HeadSpec, data_dir: str | Path, split: str = "test",
                       n_bins: int = 5) -> dict:
     """-> the metrics dict of evaluate.evaluate for the head itself."""
     sp, ds = open_eval_split(data_dir, split, resolution, max_frames, progress)
-    predictor = TemplatePredictor(spec)
+    predictor = TemplatePredictor(spec, read_albedo(sp.sequences[0].root, spec.faces, spec.num_vertices))
     try:
         return evaluate_predictions(predictor, sp, ds, split, image_dir, progress, n_bins,
                                     keypoint_note=keypoint_note(predictor))

@@ -38,14 +38,41 @@ def _landmarks(lmk_faces: np.ndarray, lmk_bary: np.ndarray) -> tuple[np.ndarray,
     return sub.astype(np.int64), bary
 
 
+def _split_faces(faces: np.ndarray, mid: np.ndarray) -> np.ndarray:
+    """faces [F, 3] and their edges' new vertices [F, 3] -> the 4F sub-faces, face f's at 4f .. 4f + 3
+    (corner 0, corner 1, corner 2, centre)."""
+    c0, c1, c2 = faces.T
+    m01, m12, m20 = mid.T
+    return np.stack([np.stack([c0, m01, m20], 1), np.stack([c1, m12, m01], 1),
+                     np.stack([c2, m20, m12], 1), np.stack([m01, m12, m20], 1)], 1).reshape(-1, 3)
+
+
+def midpoint_levels(faces: np.ndarray, n_verts: int, levels: int) -> tuple[list[np.ndarray], np.ndarray]:
+    """`levels` midpoint subdivisions of a mesh's connectivity: -> (the edges [E_l, 2] each level splits, in
+    the numbering of that level's input, and the final faces [F 4^levels, 3]). Level 1 numbers its vertices
+    as subdivide() does."""
+    edges_all, f, n = [], np.asarray(faces, np.int64), int(n_verts)
+    for _ in range(levels):
+        edges, mid = _edge_midpoints(f, n)
+        edges_all.append(edges)
+        f, n = _split_faces(f, mid), n + len(edges)
+    return edges_all, f
+
+
+def midpoint_vertices(vertices: np.ndarray, edges: list[np.ndarray]) -> np.ndarray:
+    """vertices [..., V, C] -> the vertices of the midpoint levels `edges` (midpoint_levels) [..., V_L, C]:
+    every field (positions, colours, labels as floats) averaged along the split edges."""
+    v = np.asarray(vertices)
+    for e in edges:
+        v = np.concatenate([v, 0.5 * (v[..., e[:, 0], :] + v[..., e[:, 1], :])], axis=-2)
+    return v
+
+
 def subdivide(spec: HeadSpec) -> HeadSpec:
     """-> a head with V + E vertices and 4F faces that poses like `spec` on its surface."""
     V = spec.num_vertices
     edges, mid = _edge_midpoints(spec.faces, V)
-    c0, c1, c2 = spec.faces.T
-    m01, m12, m20 = mid.T
-    faces = np.stack([np.stack([c0, m01, m20], 1), np.stack([c1, m12, m01], 1),
-                      np.stack([c2, m20, m12], 1), np.stack([m01, m12, m20], 1)], 1).reshape(-1, 3)
+    faces = _split_faces(spec.faces, mid)
 
     def dense(a: np.ndarray) -> np.ndarray:  # a: [V, ...] -> [V + E, ...]
         return np.concatenate([a, 0.5 * (a[edges[:, 0]] + a[edges[:, 1]])]).astype(a.dtype)
