@@ -15,8 +15,13 @@ Two samplings of the template at a node (DeformationConfig.prior_sampling):
     a finer grid makes it worse: 4.07 deg at 128^3 against 3.63 at 64^3 untrained on plain data);
   - "surface": the template's own barycentric interpolation at the node's nearest surface point
     (24 gathers per point): the field varies along the surface as the mesh does, the speckle goes.
+
+A node's sources depend only on the template's canonical mesh and the grid, so they are cached on disk
+(morphable/builtin/cache.py) under a digest of both: every avatar built or loaded otherwise spends 2-3 s here.
 """
 from __future__ import annotations
+
+import hashlib
 
 import numpy as np
 import torch
@@ -70,6 +75,29 @@ def grid_nearest_surface(verts: np.ndarray, faces: np.ndarray, lo: np.ndarray, h
         _, nearest = cKDTree(verts).query(nodes[far], workers=-1)
         vid[far], weight[far] = nearest[:, None], np.array([1.0, 0.0, 0.0])
     return vid, weight
+
+
+def node_sources(verts: np.ndarray, faces: np.ndarray | None, lo: np.ndarray, hi: np.ndarray, resolution: int,
+                 sampling: str) -> tuple[np.ndarray, np.ndarray]:
+    """Every node's template vertex ids [R^3, k] and weights [R^3, k] (k = 3 for "surface", 1 for "vertex"),
+    from the disk cache when the same mesh and grid were seen before."""
+    from ..morphable.builtin.cache import load_or_build
+
+    def build() -> dict:
+        if sampling == "surface":
+            vid, bary = grid_nearest_surface(verts, faces, lo, hi, resolution)
+        else:
+            vid = grid_nearest_vertex(verts, lo, hi, resolution).reshape(-1, 1)
+            bary = np.ones_like(vid, dtype=np.float64)
+        return {"vid": vid.astype(np.int32), "bary": bary.astype(np.float32)}  # what the buffers hold
+
+    digest = hashlib.sha256()
+    for part in (verts.astype(np.float64), np.zeros(0) if faces is None else faces.astype(np.int64),
+                 lo.astype(np.float64), hi.astype(np.float64)):
+        digest.update(np.ascontiguousarray(part).tobytes())
+    digest.update(f"{resolution}-{sampling}-{BAND_CELLS}".encode())
+    arrays = load_or_build(f"prior-{digest.hexdigest()[:24]}", "1", build)
+    return arrays["vid"], arrays["bary"]
 
 
 def trilinear_corners(x: Tensor, lo: Tensor, hi: Tensor, resolution: int) -> tuple[Tensor, Tensor]:
@@ -126,15 +154,12 @@ class TemplatePrior(nn.Module):
         v = verts.detach().cpu().double().numpy()
         lo, hi = template_box(v, pad)
         self.resolution = int(resolution)
-        R3 = self.resolution ** 3
-        if sampling == "surface":
-            if faces is None:
-                raise ValueError("TemplatePrior: sampling 'surface' needs the template's faces")
-            vid, bary = grid_nearest_surface(v, faces.cpu().numpy(), lo, hi, self.resolution)
-        elif sampling == "vertex":
-            vid, bary = grid_nearest_vertex(v, lo, hi, self.resolution).reshape(R3, 1), np.ones((R3, 1))
-        else:
+        if sampling not in PRIOR_SAMPLINGS:
             raise ValueError(f"TemplatePrior: sampling must be one of {PRIOR_SAMPLINGS}, got {sampling!r}")
+        if sampling == "surface" and faces is None:
+            raise ValueError("TemplatePrior: sampling 'surface' needs the template's faces")
+        f = None if faces is None else faces.cpu().numpy().astype(np.int64)
+        vid, bary = node_sources(v, f, lo, hi, self.resolution, sampling)
         # derived from the head at construction, so not part of the state dict (checkpoints hold the head)
         self.register_buffer("node_vertex", torch.from_numpy(vid).long(), persistent=False)  # [R^3, k]
         self.register_buffer("node_weight", torch.from_numpy(bary).float(), persistent=False)  # [R^3, k]

@@ -150,3 +150,25 @@ def test_trilinear_corners_and_row_blends_match_their_definitions():
     table = torch.randn(7 ** 3, 5, dtype=torch.float64)
     assert torch.equal(gather_rows(table, fast[0]), table[fast[0]])
     assert torch.allclose(blend_rows(table, fast[0], fast[1]), (table[fast[0]] * fast[1][..., None]).sum(1), atol=1e-12)
+
+
+def test_node_sources_are_cached_by_mesh_and_grid(head, tmp_path, monkeypatch):
+    import numpy as np
+
+    from imavatar.fields.template_prior import grid_nearest_surface, node_sources, template_box
+
+    monkeypatch.setenv("IMAVATAR_CACHE_DIR", str(tmp_path))
+    v = head.canonical_mesh().detach().double().numpy()
+    f = head.faces.numpy()
+    lo, hi = template_box(v)
+    vid, bary = node_sources(v, f, lo, hi, 16, "surface")
+    assert len(list(tmp_path.glob("prior-*.npz"))) == 1
+    ref_vid, ref_bary = grid_nearest_surface(v, f, lo, hi, 16)
+    np.testing.assert_array_equal(vid, ref_vid)
+    np.testing.assert_allclose(bary, ref_bary, atol=1e-7)
+    again = node_sources(v, f, lo, hi, 16, "surface")  # read back: the same numbers
+    np.testing.assert_array_equal(again[0], vid)
+    np.testing.assert_array_equal(again[1], bary)
+    node_sources(v + 1e-3, f, lo, hi, 16, "surface")  # another mesh, another entry
+    node_sources(v, f, lo, hi, 16, "vertex")
+    assert len(list(tmp_path.glob("prior-*.npz"))) == 3
