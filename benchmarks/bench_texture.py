@@ -6,7 +6,8 @@ For each subject: `imavatar synth --texture photo` (scikit-image's astronaut, or
 builtin:K through a landmark fit; `--detail full`, so the template lacks the subject's identity offsets and
 hair cap), `imavatar train` for --minutes with the default recipe (plus --recipe flags), `imavatar eval
 --floor` on the extrapolation test split (the floor: the template painted with the subject's own albedo),
-and a picture of three test frames: avatar | ground truth | floor. Every step is a command line a user can
+also on held-out frames like the training ones (the same subject and photo, another seed's training trajectory),
+and a picture of two held-out and two test frames up close: avatar | ground truth | floor. Every step is a command line a user can
 run, printed before it runs and skipped when its output exists (the script resumes).
 """
 from __future__ import annotations
@@ -21,8 +22,8 @@ import numpy as np
 from bench_volume import PY, evaluate, run
 
 
-def picture(images: Path, data: Path, floor_images: Path, out: Path, frames=(0, 1, 2)) -> None:
-    """Rows of [avatar | ground truth | floor] of the first eval frames (eval --images writes avatar | GT ...)."""
+def crop_rows(images: Path, floor_images: Path, frames) -> list[np.ndarray]:
+    """Rows of [avatar | ground truth | floor] around the face, from eval --images (avatar | normals | GT)."""
     from PIL import Image
 
     rows = []
@@ -33,11 +34,19 @@ def picture(images: Path, data: Path, floor_images: Path, out: Path, frames=(0, 
         av, fl = np.asarray(Image.open(a).convert("RGB")), np.asarray(Image.open(f).convert("RGB"))
         S = av.shape[0]
         r0, r1, c0, c1 = int(0.2 * S), int(0.76 * S), int(0.22 * S), int(0.78 * S)  # the face, up close
-        cells = [av[:, :S], av[:, -S:], fl[:, :S]]  # avatar, its ground truth, the floor's render
+        cells = [av[:, :S], av[:, -S:], fl[:, :S]]
         rows.append(np.concatenate([c[r0:r1, c0:c1] for c in cells], 1))
-    if rows:
-        img = Image.fromarray(np.concatenate(rows, 0))
-        Image.Image.resize(img, (2 * img.width, 2 * img.height), Image.NEAREST).save(out)
+    return rows
+
+
+def score(ckpt: Path, k: int, data: Path, split: str, name: Path, frames: int) -> dict:
+    """eval --floor of the avatar on a split, with images, and the floor's own images for the picture."""
+    m = evaluate(ckpt, data, name.with_suffix(".json"), ["--split", split, "--max-frames", str(frames),
+                                                          "--images", str(name.with_name(name.name + "_img"))])
+    run([PY, "-m", "imavatar", "eval", f"builtin:{k}", "--data", str(data), "--split", split, "--max-frames",
+         str(frames), "--out", str(name.with_name(name.name + "_floor.json")), "--images",
+         str(name.with_name(name.name + "_floor_img")), "--quiet"], done=name.with_name(name.name + "_floor.json"))
+    return m
 
 
 def main(argv=None) -> int:
@@ -51,33 +60,40 @@ def main(argv=None) -> int:
     p.add_argument("--tag", default="", help="names the run (default: 'default')")
     args = p.parse_args(argv)
     root, tag = Path(args.out), args.tag or "default"
+    photo = ["--photo", args.photo] if args.photo else []
     rows = []
     for k in args.subjects:
-        data = root / f"photo{k}"
-        run([PY, "-m", "imavatar", "synth", "--out", str(data), "--subject", f"builtin:{k}", "--res", str(args.res),
-             "--texture", "photo", "--quiet"] + (["--photo", args.photo] if args.photo else []),
-            done=data / "test" / "flame_params.json")
+        data, held = root / f"photo{k}", root / f"photo{k}_heldout"
+        synth = [PY, "-m", "imavatar", "synth", "--subject", f"builtin:{k}", "--res", str(args.res), "--texture",
+                 "photo", "--quiet", *photo]
+        run(synth + ["--out", str(data)], done=data / "test" / "flame_params.json")
+        # frames like the training ones that training never saw: another seed's training trajectory
+        run(synth + ["--out", str(held), "--seed", "1", "--train-frames", "40", "--test-frames", "1"],
+            done=held / "test" / "flame_params.json")
         run_dir = root / f"run{k}_{tag}"
         run([PY, "-m", "imavatar", "train", "--data", str(data), "--out", str(run_dir), "--minutes", str(args.minutes),
              *shlex.split(args.recipe)], done=run_dir / "done")
         (run_dir / "done").touch()
-        images = root / f"images{k}_{tag}"
-        m = evaluate(run_dir / "ckpt.pt", data, root / f"eval{k}_{tag}.json", ["--images", str(images)])
-        floor_images = root / f"images{k}_floor"
-        run([PY, "-m", "imavatar", "eval", f"builtin:{k}", "--data", str(data), "--split", "test", "--out",
-             str(root / f"floor{k}.json"), "--images", str(floor_images), "--quiet"], done=root / f"floor{k}.json")
-        picture(images, data, floor_images, root / f"texture{k}_{tag}.png")
+        ckpt = run_dir / "ckpt.pt"
+        m_held = score(ckpt, k, held, "train", root / f"heldout{k}_{tag}", 20)
+        m_test = score(ckpt, k, data, "test", root / f"test{k}_{tag}", 60)
+        cells = crop_rows(root / f"heldout{k}_{tag}_img", root / f"heldout{k}_{tag}_floor_img", (0, 10)) + \
+            crop_rows(root / f"test{k}_{tag}_img", root / f"test{k}_{tag}_floor_img", (0, 30))
+        if cells:
+            from PIL import Image
+
+            img = Image.fromarray(np.concatenate(cells, 0))
+            img.resize((2 * img.width, 2 * img.height), Image.NEAREST).save(root / f"texture{k}_{tag}.png")
         log = run_dir / "scalars.csv"
         steps = int(log.read_text().strip().splitlines()[-1].split(",")[0]) if log.is_file() else None
-        rows.append((k, steps, m))
-    print("| subject | steps | face PSNR / SSIM | floor face PSNR / SSIM | vs floor (dB) | whole mask PSNR |")
-    print("| --- | --- | --- | --- | --- | --- |")
-    for k, steps, m in rows:
-        f = m.get("floor", {})
-        print(f"| builtin:{k} | {steps if steps is not None else '-'} | {m['face']['psnr']:.2f} / "
-              f"{m['face']['ssim']:.3f} | {f.get('face', {}).get('psnr', float('nan')):.2f} / "
-              f"{f.get('face', {}).get('ssim', float('nan')):.3f} | "
-              f"{m['face']['psnr'] - f.get('face', {}).get('psnr', float('nan')):+.2f} | {m['mask']['psnr']:.2f} |")
+        rows += [(k, steps, "held-out (training-like)", m_held), (k, steps, "test (extrapolation)", m_test)]
+    print("| subject | steps | frames | face PSNR / SSIM | floor face PSNR / SSIM | vs floor (dB) | whole mask PSNR |")
+    print("| --- | --- | --- | --- | --- | --- | --- |")
+    for k, steps, what, m in rows:
+        f = m.get("floor", {}).get("face", {})
+        print(f"| builtin:{k} | {steps if steps is not None else '-'} | {what} | {m['face']['psnr']:.2f} / "
+              f"{m['face']['ssim']:.3f} | {f.get('psnr', float('nan')):.2f} / {f.get('ssim', float('nan')):.3f} | "
+              f"{m['face']['psnr'] - f.get('psnr', float('nan')):+.2f} | {m['mask']['psnr']:.2f} |")
     return 0
 
 

@@ -45,6 +45,19 @@ def flame_loss(pred: dict, gt: dict, valid: Tensor | dict, n_total: int, w_e: fl
     return (w_e * sq("E") + w_p * sq("P") + w_w * sq("W")) / n_total
 
 
+def skinning_weight_error(W: Tensor, target: Tensor, kind: str = "kl", eps: float = 1e-6) -> Tensor:
+    """Per-point error [N] of skinning weights W [N, J] (rows on the simplex) against targets [N, J]:
+    "l2" the squared error, "kl" KL(target || W) = sum_j t_j log(t_j / W_j). Through a softmax the squared
+    error's gradient on a joint's logit scales with that joint's weight, so a point whose W sits on the wrong
+    joint (W_j ~ 1e-4) barely moves; the KL's gradient is W - target whatever W is."""
+    if kind == "l2":
+        return ((W - target) ** 2).sum(-1)
+    if kind != "kl":
+        raise ValueError(f"skinning_weight_error: kind must be 'kl' or 'l2', got {kind!r}")
+    t = target.clamp_min(0)
+    return (t * (torch.log(t.clamp_min(eps)) - torch.log(W.clamp_min(eps)))).sum(-1)
+
+
 def clearance_loss(signed_distance: Tensor, margin: float, n_total: int) -> Tensor:
     """Hair lies on the skin, never in it: the squared shortfall of the traced canonical points of hair
     rays below `margin` outside the template (signed_distance [n], differentiable in the points), summed

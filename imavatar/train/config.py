@@ -19,7 +19,7 @@ LEGACY = {"init": "sphere", "flame_distance_weight": 0.0, "lr_warmup": 0, "defor
           "template_sdf_parts": False, "template_sdf_gradient": "cell",
           "template_sdf_face": 0.0, "eikonal_region": "cube", "sdf_residual_on_parts": True,
           "semantic_priors": False, "hair_clearance_weight": 0.0, "fit_bounds": False,
-          "rigid_w_weight": 0.0, "mask_weight_beyond": None, "error_sampling": 0.0}
+          "rigid_w_weight": 0.0, "mask_weight_beyond": None, "error_sampling": 0.0, "rigid_w_loss": "l2"}
 DEFORMATION_INITS = ("prior", "distill")
 EIKONAL_REGIONS = ("template", "cube")
 GEOMETRY_INITS = ("prior", "fit")
@@ -98,6 +98,10 @@ class TrainConfig:
     """with semantic maps: weight of the squared error of the skinning weights of hair and clothing hits against
     their rigid targets (head, global joint); lambda_w of Eq. 13 (0.1) is too weak to hold them, and hair that
     half follows the torso lags the head when the neck turns beyond the training range (0 = Eq. 13 alone)"""
+    rigid_w_loss: str = choice("kl", ("kl", "l2"))
+    """how the rigid skinning-weight term measures the error: kl, the target's KL divergence from W (its
+    gradient does not vanish where W = softmax(logits + log prior) is saturated on the wrong joint, as it is on
+    hair lying on the template's shoulders), or l2, the squared error"""
     hair_clearance_weight: float = 1000.0
     """with semantic maps: weight of the squared shortfall of hair rays' traced canonical points below
     --hair-clearance outside the template, which moves the template's ears and scalp out from under the

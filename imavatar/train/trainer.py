@@ -325,7 +325,8 @@ class Trainer:
                                               cfg.flame_w)
                 if semantic is not None and cfg.rigid_w_weight > 0:
                     rigid = inside & ((semantic == sem.HAIR) | (semantic == sem.CLOTH))
-                    terms["rigid_w"] = ((pred["W"][rigid] - target["W"][rigid]) ** 2).sum() / max(hit.shape[0], 1)
+                    terms["rigid_w"] = L.skinning_weight_error(pred["W"][rigid], target["W"][rigid],
+                                                               cfg.rigid_w_loss).sum() / max(hit.shape[0], 1)
                     total = total + cfg.rigid_w_weight * terms["rigid_w"] * ray_share
             total = total + cfg.flame_weight * terms["flame"] * ray_share
         if self.uses_flame_distance:

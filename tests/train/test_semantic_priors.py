@@ -68,6 +68,27 @@ def test_clearance_loss_value_and_gradient_push_out_of_the_skin():
     assert float(L.clearance_loss(torch.zeros(0), 0.02, 8)) == 0.0
 
 
+def test_skinning_weight_error_kl_keeps_its_gradient_where_softmax_saturates():
+    target = torch.tensor([[0.0, 1.0, 0.0, 0.0, 0.0], [0.0, 0.7, 0.3, 0.0, 0.0]])
+    W = torch.tensor([[0.2, 0.5, 0.1, 0.1, 0.1], [0.1, 0.6, 0.3, 0.0, 0.0]])
+    kl = L.skinning_weight_error(W, target, "kl")
+    assert torch.allclose(kl[0], -torch.log(torch.tensor(0.5)))
+    assert torch.allclose(kl[1], 0.7 * torch.log(torch.tensor(0.7 / 0.6)) + 0.3 * torch.log(torch.tensor(1.0)))
+    assert torch.allclose(L.skinning_weight_error(target, target, "kl"), torch.zeros(2), atol=1e-6)
+    assert torch.allclose(L.skinning_weight_error(W, target, "l2"), ((W - target) ** 2).sum(-1))
+    # W on the wrong joint through a softmax (hair on the template's shoulder): d/dlogits of the KL is W - target
+    z = torch.tensor([[9.0, 0.0, 0.0, 0.0, 0.0]], dtype=torch.float64, requires_grad=True)
+    t = target[:1].double()
+    L.skinning_weight_error(torch.softmax(z, -1), t, "kl").sum().backward()
+    assert torch.allclose(z.grad, torch.softmax(z, -1).detach() - t, atol=1e-6)
+    g_kl = z.grad.abs().max()
+    z.grad = None
+    L.skinning_weight_error(torch.softmax(z, -1), t, "l2").sum().backward()
+    assert g_kl > 500 * z.grad.abs().max()
+    with pytest.raises(ValueError, match="'kl' or 'l2'"):
+        L.skinning_weight_error(W, target, "l1")
+
+
 def test_frustum_radius_of_a_centred_camera_is_the_corner_rays_distance():
     S, f, dist = 64, 2.0, 4.0  # f = focal / image size
     world = torch.tensor([[[1.0, 0, 0, 0], [0, 1.0, 0, 0], [0, 0, 1.0, -dist]]], dtype=torch.float64)
