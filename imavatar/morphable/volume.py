@@ -5,7 +5,7 @@ Real people bring hair that stands centimetres off the skull, beards, shoulders 
 
     hair (a bob, a bun or hair to the shoulders)  moves with the neck joint (the head)
     torso with a collar                           moves with the global joint (the neck's parent)
-    beard                                         normal offsets of the jaw's skin: it follows the jaw
+    beard                                         normal offsets of the jaw's skin: it follows the jaw (class: skin)
 
 Hair and torso are solids (smooth sdfs in the base head's rest space, metres) meshed once by
 marching cubes; the head's faces hidden inside them and their faces hidden inside the head are
@@ -240,7 +240,9 @@ class VolumeSubject(nn.Module):
         hair_tint = hair_colors(head_rest, v, seed)
         beard_amount = smoothstep(0.0, 0.004, beard)[:, None]
         head_colors = head_colors + (hair_tint - head_colors) * beard_amount
-        labels = head_labels(dense, (layers.hair > 0.0005) | (beard > 0.001))
+        # a beard is skin, as the face parser and `imavatar preprocess` label it (inside the face oval): it
+        # moves with the jaw, where hair moves rigidly with the head
+        labels = head_labels(dense, layers.hair > 0.0005)
         # the parts, meshed in rest space
         lo = np.array([-0.3, frame.bottom_y - 0.12, -0.25])
         hair_v, hair_f = mesh_solid(lambda p: hair_solid(p, frame, v), lo, np.array([0.3, 0.25, 0.25]))
@@ -260,6 +262,7 @@ class VolumeSubject(nn.Module):
             kept.append(keep_visible(f, hidden) + start)
             start += n
         self.n_head = len(rest)
+        self.register_buffer("beard", torch.tensor(beard, dtype=torch.float32))  # [n_head] its thickness, metres
         self.register_buffer("faces", torch.tensor(np.concatenate(kept)))  # [F, 3]
         colors = np.concatenate([head_colors, hair_colors(hair_v, v, seed), torso_colors(torso_v, frame, v)])
         self.register_buffer("colors", torch.tensor(colors, dtype=torch.float32))  # [V, 3]

@@ -19,7 +19,7 @@ LEGACY = {"init": "sphere", "flame_distance_weight": 0.0, "lr_warmup": 0, "defor
           "template_sdf_parts": False, "template_sdf_gradient": "cell",
           "template_sdf_face": 0.0, "eikonal_region": "cube", "sdf_residual_on_parts": True,
           "semantic_priors": False, "hair_clearance_weight": 0.0, "fit_bounds": False,
-          "rigid_w_weight": 0.0, "mask_weight_beyond": None, "error_sampling": 0.0}
+          "rigid_w_weight": 0.0, "mask_weight_beyond": None, "error_sampling": 0.0, "rigid_w_loss": "l2"}
 DEFORMATION_INITS = ("prior", "distill")
 EIKONAL_REGIONS = ("template", "cube")
 GEOMETRY_INITS = ("prior", "fit")
@@ -94,17 +94,18 @@ class TrainConfig:
     """where the data has semantic maps (semantic/<k>.png), the FLAME distance term and the template's E, P, W
     act on skin only; hair is skinned rigidly to the head and clothing to the global joint, at any distance
     from the template (train/pseudo_gt.py class_targets); off: every hit inside the mask is skin"""
-    rigid_w_weight: float = 10.0
+    rigid_w_weight: float = 1.0
     """with semantic maps: weight of the error (--rigid-w-loss) of the skinning weights of hair and clothing hits
     against their rigid targets (head, global joint); lambda_w of Eq. 13 (0.1) is too weak to hold them, and hair that
     half follows the torso lags the head when the neck turns beyond the training range (0 = Eq. 13 alone)"""
-    rigid_w_loss: str = choice("l2", ("l2", "kl"))
-    """how the rigid skinning-weight term measures the error: l2, the squared error, or kl, the target's KL
-    divergence from W, whose gradient does not vanish where W = softmax(logits + log prior) sits on the wrong
-    joint (hair lying on the template's shoulders keeps 0.91 of its weight on the global joint under l2, at
-    weight 10 or 50). On builtin:1 kl lets the long hair follow the head (hair PSNR 23.5 against 14.8 dB) but
-    grows it too wide and costs the collar and the face's normals (IoU 0.856 against 0.929, 10.7 against
-    7.0 deg); on the astronaut whole mask 24.6 against 20.5 dB, face 30.6 against 32.6 dB (design notes 17)"""
+    rigid_w_loss: str = choice("kl", ("kl", "l2"))
+    """how the rigid skinning-weight term measures the error: kl, the target's KL divergence from W, whose
+    gradient on the logits of W = softmax(logits + log prior) is W - target wherever W sits, or l2, the squared
+    error, whose gradient vanishes where W sits on the wrong joint (weight 10 or 50 moved nothing there). kl at
+    weight 1 with hair all on the head, against l2 at 10 keeping the jaw's share, same time: builtin:1 whole mask
+    21.2 against 16.7 dB, IoU 0.934 against 0.929; the astronaut whole mask 23.4 against 20.5 dB, IoU 0.947
+    against 0.906; the demo (kl at 1) 29.69 dB / 4.44 deg against 29.64 / 4.45. kl at weight 10 grew the hair
+    too wide (docs/design-notes.md 17)"""
     hair_clearance_weight: float = 1000.0
     """with semantic maps: weight of the squared shortfall of hair rays' traced canonical points below
     --hair-clearance outside the template, which moves the template's ears and scalp out from under the

@@ -43,12 +43,13 @@ GLOBAL, NECK, JAW, EYE_L, EYE_R = range(5)  # the joints of every head (morphabl
 
 
 def head_rigid_weights(W: Tensor) -> Tensor:
-    """Template skinning weights [N, 5] made rigid with the head: what the global joint and the eyes held
-    goes to the neck, the jaw keeps its share. Hair on the scalp, beside the neck or over the ears moves
-    with the head, a beard on the chin with the jaw; none of it moves with the torso or the gaze."""
-    out = W.clone()
-    out[:, NECK] = W[:, GLOBAL] + W[:, NECK] + W[:, EYE_L] + W[:, EYE_R]
-    out[:, [GLOBAL, EYE_L, EYE_R]] = 0.0
+    """Template skinning weights [N, 5] made rigid with the head: all of the weight goes to the neck joint.
+    Hair on the scalp, beside the neck or over the ears moves with the head, not with the torso, the gaze or
+    the jaw: the template's nearest surface to hair that falls beside the chin is the jaw's (0.75 of the
+    weight on the jaw at builtin:1's lower hair hits when the jaw kept its share), and such hair swung open
+    with the mouth. Beards are skin (data/semantics.py), so they keep the template's jaw weights."""
+    out = torch.zeros_like(W)
+    out[:, NECK] = W.sum(-1)
     return out
 
 

@@ -68,8 +68,9 @@ def test_the_beard_follows_the_jaw(subject):
     with torch.no_grad():
         v = subject(e, p).vertices
     labels = subject.labels.numpy()[:subject.n_head]
-    beard = torch.tensor(np.flatnonzero((labels == HAIR) & (subject.head.layers.hair <= 0.0005)))
+    beard = torch.tensor(np.flatnonzero(subject.beard.numpy() > 0.001))
     assert len(beard) > 100
+    assert np.isin(labels[beard], [SKIN, MOUTH]).all()  # skin (a few lip corners are mouth), as preprocess labels beards
     assert float((v[1, beard, 1] - v[0, beard, 1]).mean()) < -0.02  # the chin's hair drops with the jaw
 
 

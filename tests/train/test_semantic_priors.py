@@ -19,10 +19,11 @@ def _gt(n):
     return {"E": torch.randn(n, 50, 3, generator=g), "P": torch.randn(n, 36, 3, generator=g), "W": W / W.sum(1, True)}
 
 
-def test_head_rigid_weights_keep_the_jaw_and_sum_to_one():
-    W = torch.tensor([[0.3, 0.2, 0.4, 0.05, 0.05], [1.0, 0.0, 0.0, 0.0, 0.0]])
+def test_head_rigid_weights_put_everything_on_the_neck():
+    W = torch.tensor([[0.3, 0.2, 0.4, 0.05, 0.05], [1.0, 0.0, 0.0, 0.0, 0.0], [0.0, 0.1, 0.9, 0.0, 0.0]])
     out = head_rigid_weights(W)
-    torch.testing.assert_close(out, torch.tensor([[0.0, 0.6, 0.4, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0, 0.0]]))
+    assert NECK == 1
+    torch.testing.assert_close(out, torch.tensor([[0.0, 1.0, 0.0, 0.0, 0.0]] * 3))  # hair beside the chin too
 
 
 def test_class_targets_follow_the_authors_segmentation_rules():
