@@ -24,6 +24,7 @@ from ..data.albedo import DenseAlbedo
 from ..data.gt_render import MeshRasterizer
 from ..data.synth import head_part
 from ..errors import ImavatarError
+from ..morphable.builtin.regions import smoothstep
 from ..morphable.head import MorphableHead
 from ..morphable.subdivide import midpoint_levels, midpoint_vertices
 from ..morphable.volume import subject_labels
@@ -116,11 +117,6 @@ def nearest_pixel(image: np.ndarray, uv: np.ndarray) -> np.ndarray:
     """image [H, W, ...], uv [N, 2] -> the values of the pixels that contain the points [N, ...] (clamped)."""
     H, W = image.shape[:2]
     return image[np.clip(uv[:, 1].astype(np.int64), 0, H - 1), np.clip(uv[:, 0].astype(np.int64), 0, W - 1)]
-
-
-def smoothstep(e0: float, e1: float, x: np.ndarray) -> np.ndarray:
-    t = np.clip((x - e0) / (e1 - e0), 0.0, 1.0)
-    return t * t * (3 - 2 * t)
 
 
 def feather(weight: np.ndarray, faces: np.ndarray, passes: int) -> np.ndarray:
