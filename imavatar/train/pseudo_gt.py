@@ -47,7 +47,7 @@ def head_rigid_weights(W: Tensor) -> Tensor:
     Hair on the scalp, beside the neck or over the ears moves with the head, not with the torso, the gaze or
     the jaw: the template's nearest surface to hair that falls beside the chin is the jaw's (0.75 of the
     weight on the jaw at builtin:1's lower hair hits when the jaw kept its share), and such hair swung open
-    with the mouth. Beards are skin (data/semantics.py), so they keep the template's jaw weights."""
+    with the mouth. Beards are skin (preprocess/semantic.py, synth), so they keep the template's jaw weights."""
     out = torch.zeros_like(W)
     out[:, NECK] = W.sum(-1)
     return out
