@@ -24,6 +24,7 @@ from ..data.albedo import DenseAlbedo
 from ..data.gt_render import MeshRasterizer
 from ..data.synth import head_part
 from ..errors import ImavatarError
+from ..morphable.builtin.decimate import unique_edges
 from ..morphable.builtin.regions import smoothstep
 from ..morphable.head import MorphableHead
 from ..morphable.subdivide import midpoint_levels, midpoint_vertices
@@ -122,7 +123,7 @@ def nearest_pixel(image: np.ndarray, uv: np.ndarray) -> np.ndarray:
 def feather(weight: np.ndarray, faces: np.ndarray, passes: int) -> np.ndarray:
     """A vertex weight [V] in [0, 1] -> the same weight faded to 0 over about `passes` edges inside its
     support: neighbour averages, then 2 w - 1, so the edge of the support maps to 0 without a step."""
-    e = np.unique(np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), 1), axis=0)
+    e = unique_edges(faces)
     degree = np.bincount(e.ravel(), minlength=len(weight)) + 1.0
     w = weight.astype(np.float64)
     for _ in range(passes):
