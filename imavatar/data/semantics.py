@@ -15,6 +15,7 @@ the template (models/semantic_priors.py).
 from __future__ import annotations
 
 import numpy as np
+from scipy.ndimage import maximum_filter
 
 from ..errors import ImavatarError
 
@@ -25,6 +26,7 @@ SUFFIX = ".png"
 CLASSES = ("background", "skin", "eyes", "mouth", "hair", "cloth", "other")
 BACKGROUND, SKIN, EYES, MOUTH, HAIR, CLOTH, OTHER = range(len(CLASSES))
 FOREGROUND = CLASSES[1:]
+BEYOND = (HAIR, CLOTH, OTHER)  # what the morphable template does not cover
 
 # face-parsing.PyTorch / CelebAMask-HQ ids -> our classes (the authors' load_semantic merges the same way:
 # skin, nose, ears and neck are skin; brows and lips, which the template also has, are skin here too)
@@ -100,3 +102,15 @@ def class_fractions(classes: np.ndarray) -> dict:
     fg = classes != BACKGROUND
     n = max(int(fg.sum()), 1)
     return {name: float((classes == k).sum()) / n for k, name in enumerate(CLASSES) if k != BACKGROUND}
+
+
+def beyond_band(classes: np.ndarray, radius: int) -> np.ndarray:
+    """Background pixels [H, W] bool within `radius` pixels (a square window) of a class BEYOND the template.
+    classes: [H, W] our classes. Where the surface shows there, the mask term can weigh it like the hair and
+    clothing it borders (--mask-beyond-band), so what grows beyond the template is pushed in as hard as it is
+    pulled out."""
+    classes = np.asarray(classes)
+    beyond = np.isin(classes, BEYOND)
+    if radius < 1 or not beyond.any():
+        return np.zeros(classes.shape, dtype=bool)
+    return maximum_filter(beyond, size=2 * int(radius) + 1, mode="constant") & (classes == BACKGROUND)

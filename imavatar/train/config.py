@@ -63,8 +63,16 @@ class TrainConfig:
     silhouette, which grow from this term. 12-minute runs on a volume subject, 10 on every ray: whole-mask
     PSNR 17.0 against 15.2 dB at 2, silhouette IoU 0.950 against 0.923, but the demo's face lost 0.2 dB and
     0.3 deg; skin and background rays keep --mask-weight (docs/design-notes.md)"""
+    mask_beyond_band: float = 0.0
+    """with semantic maps: where background rays within this share of the image's size of a hair, clothing or other
+    pixel hit the surface, the mask term weighs them --mask-weight-beyond too, as it weighs the misses on hair and
+    clothing. At 0.03 (12 and 10 minutes): builtin:1's IoU 0.949 against 0.934, but its whole-mask PSNR 19.1
+    against 21.2 dB, and the astronaut's IoU 0.941 against 0.947: the silhouette comes in, so more of the person's
+    pixels are missed (docs/design-notes.md 18) (0 = off)"""
     mask_alpha: float = 50.0
-    """occupancy = sigmoid(-alpha * sdf) in the mask loss"""
+    """occupancy = sigmoid(-alpha * sdf) in the mask loss. Its softness holds back what grows beyond the template:
+    at 200 the astronaut's whole-mask PSNR was 27.2 against 23.4 dB but its IoU 0.909 against 0.947, builtin:1's
+    21.5 dB and 0.898 against 21.2 and 0.934 (docs/design-notes.md 18)"""
     flame_weight: float = 1.0
     """lambda_FL of Eq. 14; 0 disables the FLAME loss (the paper's 'Ours-')"""
     flame_e: float = 1000.0

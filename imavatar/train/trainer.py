@@ -164,6 +164,13 @@ class Trainer:
         return self.cfg.semantic_priors and self.cfg.hair_clearance_weight > 0 and self.has_semantics
 
     @property
+    def _weighs_band(self) -> bool:
+        """whether background rays beside hair and clothing take --mask-weight-beyond (--mask-beyond-band)"""
+        cfg = self.cfg
+        return (cfg.semantic_priors and cfg.mask_beyond_band > 0 and cfg.mask_weight_beyond is not None
+                and cfg.mask_weight_beyond != cfg.mask_weight and self.has_semantics)
+
+    @property
     def has_semantics(self) -> bool:
         return any(sem.FOLDER in extras for extras in self.dataset.extras)
 
@@ -255,8 +262,12 @@ class Trainer:
         item = self.dataset[idx]
         weighted = round(self.cfg.rays * self.cfg.error_sampling)
         weights = self.error_tiles.weights() if weighted else None
-        rb = _slice_rays(sample_rays(item, self.cfg.rays, generator, weights, weighted),
-                         self.dist.shard(self.cfg.rays))
+        rb = sample_rays(item, self.cfg.rays, generator, weights, weighted)
+        if self._weighs_band and "semantic" in item:
+            H, W = item["mask"].shape
+            band = sem.beyond_band(item["semantic"].numpy(), round(self.cfg.mask_beyond_band * max(H, W)))
+            rb.extras["beyond_band"] = torch.from_numpy(band.reshape(-1))[rb.pixel_index]
+        rb = _slice_rays(rb, self.dist.shard(self.cfg.rays))
         dev = self.device
         pose, world_mat, latent = self.codes.apply(torch.tensor([idx], device=dev), item["pose"][None].to(dev),
                                                    item["world_mat"][None].to(dev))
@@ -277,8 +288,10 @@ class Trainer:
             total = terms.pop("total") * hit.shape[0] / cfg.rays  # this rank's share of the batch
         else:
             semantic = rb.extras.get("semantic") if self.cfg.semantic_priors else None
+            band = rb.extras.get("beyond_band") if semantic is not None else None
             terms, total = self._surface_losses(out, gt_rgb, gt_mask, generator, cond,
-                                                None if semantic is None else semantic.to(dev))
+                                                None if semantic is None else semantic.to(dev),
+                                                None if band is None else band.to(dev))
         if self.step in self._nan_steps:
             total = total * float("nan")
         terms["total"] = total
@@ -297,9 +310,11 @@ class Trainer:
         return prior.lo, prior.hi
 
     def _surface_losses(self, out, gt_rgb, gt_mask, generator: torch.Generator, cond=None,
-                        semantic: torch.Tensor | None = None) -> tuple[dict, torch.Tensor]:
+                        semantic: torch.Tensor | None = None,
+                        band: torch.Tensor | None = None) -> tuple[dict, torch.Tensor]:
         """Eq. 11-14 (+ the authors' FLAME distance, eikonal and volume skinning-weight terms) -> terms, total.
-        semantic: [N] classes of the rays' pixels (data/semantics.py) or None: the priors act by class."""
+        semantic: [N] classes of the rays' pixels (data/semantics.py) or None: the priors act by class;
+        band: [N] bool, background rays that border hair or clothing (data/semantics.py beyond_band) or None."""
         cfg, dev = self.cfg, self.device
         hit = out.hit[0]
         inside = hit & gt_mask
@@ -310,7 +325,9 @@ class Trainer:
         ray_share = hit.shape[0] / cfg.rays
         total = (terms["rgb"] + cfg.mask_weight * terms["mask"]) * ray_share
         if semantic is not None and cfg.mask_weight_beyond is not None and cfg.mask_weight_beyond != cfg.mask_weight:
-            beyond = (semantic == sem.HAIR) | (semantic == sem.CLOTH) | (semantic == sem.OTHER)
+            beyond = torch.isin(semantic, torch.tensor(sem.BEYOND, device=semantic.device))
+            if band is not None:  # a surface where the background borders hair: pushed in as hard as hair pulls
+                beyond = beyond | (band & hit)
             terms["mask_beyond"] = L.mask_loss(out.sdf[0], gt_mask.float(), outside & beyond, cfg.mask_alpha)
             total = total + (cfg.mask_weight_beyond - cfg.mask_weight) * terms["mask_beyond"] * ray_share
         if self.uses_flame_loss and out.fields:

@@ -78,3 +78,18 @@ def test_dataset_and_rays_carry_the_classes(tiny_dataset, tmp_path):
     assert "semantic" not in FrameDataset(seq, load_semantic=False, progress=False)[0]
     shutil.rmtree(data / "train" / "semantic")
     assert "semantic" not in FrameDataset(read_sequence(data / "train"), progress=False)[0]
+
+
+def test_beyond_band_is_the_background_within_the_radius_of_hair_or_clothing():
+    rng = np.random.default_rng(0)
+    classes = rng.choice([sem.BACKGROUND] * 6 + [sem.SKIN, sem.HAIR, sem.CLOTH, sem.OTHER], size=(23, 17))
+    classes[:, :8] = np.where(classes[:, :8] == sem.SKIN, sem.SKIN, sem.BACKGROUND)  # room for wide bands
+    for radius in (0, 1, 3, 5):
+        band = sem.beyond_band(classes, radius)
+        expect = np.zeros_like(band)  # the slow reference: a square window round every background pixel
+        for y, x in zip(*np.nonzero(classes == sem.BACKGROUND)):
+            window = classes[max(y - radius, 0):y + radius + 1, max(x - radius, 0):x + radius + 1]
+            expect[y, x] = radius > 0 and np.isin(window, sem.BEYOND).any()
+        np.testing.assert_array_equal(band, expect)
+        assert band.any() == (radius > 0)
+    assert not sem.beyond_band(np.full((4, 4), sem.SKIN), 2).any()  # skin alone borders nothing beyond

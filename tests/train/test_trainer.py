@@ -230,3 +230,31 @@ def test_semantic_classes_steer_the_distance_term_and_the_hair_clearance(tiny_da
     plain = trainer.losses(rb, out, torch.Generator().manual_seed(4), cond)
     assert float(plain["flame_distance"].detach()) == pytest.approx(skin["flame_distance"], rel=1e-5)
     assert "hair_clearance" not in plain
+
+
+def test_background_rays_beside_hair_take_the_beyond_weight(tiny_dataset, tmp_path):
+    from imavatar.data import semantics as sem
+    from imavatar.models import losses as L
+
+    trainer = Trainer(tiny_dataset, tmp_path / "run", tiny_config(mask_beyond_band=0.1), progress=False)
+    generator = torch.Generator().manual_seed(3)
+    rb, cond, rays = trainer._batch(generator)
+    band = rb.extras["beyond_band"]
+    assert band.shape == rb.mask.shape and not (band & rb.mask).any()  # background rays only
+    out = trainer.renderer(rays, cond)
+
+    def terms(within: bool) -> dict:
+        rb.extras["semantic"] = torch.full_like(rb.extras["semantic"], sem.BACKGROUND)
+        rb.extras["beyond_band"] = torch.full_like(band, within)
+        got = trainer.losses(rb, out, torch.Generator().manual_seed(4), cond)  # the same eikonal points each time
+        return {k: float(v.detach()) for k, v in got.items()}
+
+    near, far = terms(True), terms(False)
+    # within the band the surface the background rays hit is weighed as hair; misses keep --mask-weight
+    hit = out.hit[0]
+    surface = L.mask_loss(out.sdf[0], rb.mask.float(), hit & ~rb.mask & out.sdf_valid[0], 50.0)
+    assert float(surface) > 0 and near["mask_beyond"] == pytest.approx(float(surface), rel=1e-5)
+    assert far["mask_beyond"] == 0
+    assert near["total"] - far["total"] == pytest.approx((10.0 - 2.0) * float(surface), rel=1e-4)
+    off = Trainer(tiny_dataset, tmp_path / "off", tiny_config(mask_beyond_band=0.0), progress=False)
+    assert "beyond_band" not in off._batch(torch.Generator().manual_seed(3))[0].extras
