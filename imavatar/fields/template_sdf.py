@@ -28,6 +28,7 @@ the sign and a rough size matter to the ray marcher.
 """
 from __future__ import annotations
 
+import hashlib
 from typing import Callable
 
 import numpy as np
@@ -46,6 +47,7 @@ FACE_PAD = 0.15  # the face grid's margin around those landmarks, as a fraction 
 FACE_DEPTH = 0.5  # how far behind the landmarks the face box reaches (the mouth's inside), a fraction of their width
 FACE_RAMP = 2.0  # main cells over which the face grid fades into the main grid inside its box faces
 PART_FADE = 2.0  # main cells over which a learned residual fades out inside a small part's box faces
+BAKE_VERSION = "1"  # of bake_head's cached grids: raise it when what a bake computes changes
 
 
 def bake_signed_distance(surface: TemplateSurface, lo: np.ndarray, hi: np.ndarray, resolution: int,
@@ -226,22 +228,49 @@ def bake_head(head, resolution: int, parts: bool = False, smooth: int = 0, face:
     """The head's canonical template (Loop-subdivided `smooth` times) -> grid [R, R, R], lo [3], hi [3]
     and, with parts, the small parts' grids (bake_parts; without, every part is on the main grid) and,
     with face > 0 (parts only; a head without landmarks has none), the face grid at `face` times the
-    main cell. A few seconds at 128^3 (5-12 s with smoothing, about 2 s more for the face grid). The box is
-    the unsmoothed template's, as the deformation prior's is."""
+    main cell. The box is the unsmoothed template's, as the deformation prior's is. A few seconds at 128^3
+    (5-12 s with smoothing, about 2 s more for the face grid) on every avatar started from a head, so the
+    grids are cached on disk (morphable/builtin/cache.py) under a digest of the template and the settings."""
+    from ..morphable.builtin.cache import load_or_build
+
     with torch.no_grad():
         verts = head.canonical_mesh()
+        landmarks = (head.landmarks(verts[None], "the template sdf's face grid")[0]
+                     if parts and face > 0 and getattr(getattr(head, "spec", None), "has_landmarks", False) else None)
+    digest = hashlib.sha256()
+    for part in (verts, head.faces, landmarks if landmarks is not None else torch.zeros(0)):
+        digest.update(np.ascontiguousarray(part.detach().double().cpu().numpy()).tobytes())
+    digest.update(repr((resolution, bool(parts), int(smooth), float(face), BAND_CELLS, SMALL_PART, PART_CELL,
+                        PART_PAD, FACE_PAD, FACE_DEPTH, FACE_RAMP)).encode())
+    arrays = load_or_build(f"template-sdf-{digest.hexdigest()[:24]}", BAKE_VERSION,
+                           lambda: _bake_arrays(verts, head.faces, landmarks, resolution, parts, smooth, face))
+    t = {k: torch.from_numpy(v) for k, v in arrays.items()}
+    out = (t["grid"], t["lo"], t["hi"])
+    if "part_grid" in t:
+        out += ((t["part_grid"], t["part_lo"], t["part_hi"]),)
+    if "face_grid" in t:
+        out += ((t["face_grid"], t["face_lo"], t["face_hi"]),)
+    return out
+
+
+def _bake_arrays(verts: Tensor, faces: Tensor, landmarks: Tensor | None, resolution: int, parts: bool, smooth: int,
+                 face: float) -> dict:
+    """bake_head's grids as named arrays (what its cache holds). landmarks: [68, 3] canonical, or None (no face
+    grid)."""
     lo, hi = template_box(verts.double().cpu().numpy())
-    box = torch.from_numpy(lo), torch.from_numpy(hi)
+    out = {"lo": lo, "hi": hi}
     if not parts:
-        return (bake_union(verts, head.faces, lo, hi, resolution, smooth=smooth), *box)
+        out["grid"] = bake_union(verts, faces, lo, hi, resolution, smooth=smooth).numpy()
+        return out
     face_box = None
-    if face > 0 and getattr(getattr(head, "spec", None), "has_landmarks", False):
-        with torch.no_grad():
-            landmarks = head.landmarks(verts[None], "the template sdf's face grid")[0]
+    if landmarks is not None:
         main_cell = float(((hi - lo) / (resolution - 1)).max())
         face_box = face_grid_box(landmarks.double().cpu().numpy(), main_cell, face)
-    main, *rest = bake_parts(verts, head.faces, lo, hi, resolution, smooth=smooth, face_box=face_box)
-    return (main, *box, *rest)
+    main, *rest = bake_parts(verts, faces, lo, hi, resolution, smooth=smooth, face_box=face_box)
+    out["grid"] = main.numpy()
+    for prefix, arrays in zip(("part", "face"), rest):
+        out.update({f"{prefix}_{k}": a.numpy() for k, a in zip(("grid", "lo", "hi"), arrays)})
+    return out
 
 
 SDF_GRADIENTS = ("cell", "node")

@@ -317,6 +317,30 @@ def test_a_head_without_landmarks_gets_no_face_grid():
     assert field.face_resolution == 0
 
 
+def test_the_heads_grids_are_cached_by_template_and_settings(tmp_path, monkeypatch):
+    from imavatar.fields.template_sdf import _bake_arrays, bake_head
+
+    monkeypatch.setenv("IMAVATAR_CACHE_DIR", str(tmp_path))
+    head = MorphableHead(resolve_subject("builtin:0"))
+    first = bake_head(head, 24, parts=True, face=0.5)
+    assert len(list(tmp_path.glob("template-sdf-*.npz"))) == 1
+    with torch.no_grad():
+        verts = head.canonical_mesh()
+        landmarks = head.landmarks(verts[None])[0]
+    ref = _bake_arrays(verts, head.faces, landmarks, 24, True, 0, 0.5)  # computed, not read
+    again = bake_head(head, 24, parts=True, face=0.5)  # read back
+    flat = lambda out: [out[0], out[1], out[2], *out[3], *out[4]]  # noqa: E731
+    names = ["grid", "lo", "hi", "part_grid", "part_lo", "part_hi", "face_grid", "face_lo", "face_hi"]
+    for name, a, b in zip(names, flat(first), flat(again)):
+        assert a.dtype == b.dtype and torch.equal(a, b), name
+        np.testing.assert_array_equal(a.numpy(), ref[name], err_msg=name)
+    assert first[0].dtype == torch.float32 and first[1].dtype == torch.float64
+    bake_head(head, 24, parts=True)  # other settings, other entries
+    bake_head(head, 20, parts=True, face=0.5)
+    assert len(bake_head(head, 20)) == 3
+    assert len(list(tmp_path.glob("template-sdf-*.npz"))) == 4
+
+
 def test_a_face_grid_travels_in_the_state_dict_and_old_ones_load_without(capped):
     _, faced = capped
     x = torch.rand(300, 3) * 0.8 - 0.4
