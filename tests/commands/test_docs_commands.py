@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import functools
 import io
 import os
 import re
@@ -185,12 +186,21 @@ def concrete(words: list[str]) -> list[str]:
 
 
 # ---------------------------------------------------------------------------- the real parsers
-def build(program: str) -> argparse.ArgumentParser:
+@functools.lru_cache(maxsize=None)
+def build(program: str, optional_in: str | None = None) -> argparse.ArgumentParser:
+    """The program's parser, built once (parsing leaves it as it was); with optional_in, another one whose top level
+    and `optional_in` subcommand require nothing (for lines with `...`)."""
     if program == "viewer":
         from viewer.app import build_parser
     else:
         from imavatar.cli import build_parser
-    return build_parser()
+    parser = build_parser()
+    if optional_in is not None:
+        for p in {parser, subcommand_parser(parser, optional_in or None) or parser}:
+            for action in p._actions:
+                if not isinstance(action, argparse._SubParsersAction):
+                    action.required = False
+    return parser
 
 
 def subcommand_parser(parser: argparse.ArgumentParser, name: str | None):
@@ -208,12 +218,7 @@ def deprecated(action) -> bool:
 
 def parse_error(program: str, words: list[str], require: bool) -> str | None:
     """argparse's complaint about the words (or a deprecation warning), None when they parse cleanly."""
-    parser = build(program)
-    if not require:
-        for p in {parser, subcommand_parser(parser, words[0] if words else None) or parser}:
-            for action in p._actions:
-                if not isinstance(action, argparse._SubParsersAction):
-                    action.required = False
+    parser = build(program) if require else build(program, words[0] if words else "")
     err = io.StringIO()
     with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
         try:

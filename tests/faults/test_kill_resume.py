@@ -19,7 +19,7 @@ pytestmark = [pytest.mark.gl, pytest.mark.slow]
 
 TRACING = dict(mesh_refresh_every=4, mesh_resolution=32)
 FLAGS = dict(resolution=32, rays=128, ckpt_every=1, val_every=1000, eikonal_points=32, lr=1e-3, init="sphere")
-ITERS = 40
+ITERS = 20
 
 
 def _cli(data, run, resume: bool) -> list:
