@@ -252,9 +252,9 @@ def test_background_rays_beside_hair_take_the_beyond_weight(tiny_dataset, tmp_pa
     near, far = terms(True), terms(False)
     # within the band the surface the background rays hit is weighed as hair; misses keep --mask-weight
     hit = out.hit[0]
-    surface = L.mask_loss(out.sdf[0], rb.mask.float(), hit & ~rb.mask & out.sdf_valid[0], 50.0)
-    assert float(surface) > 0 and near["mask_beyond"] == pytest.approx(float(surface), rel=1e-5)
+    surface = float(L.mask_loss(out.sdf[0], rb.mask.float(), hit & ~rb.mask & out.sdf_valid[0], 50.0).detach())
+    assert surface > 0 and near["mask_beyond"] == pytest.approx(surface, rel=1e-5)
     assert far["mask_beyond"] == 0
-    assert near["total"] - far["total"] == pytest.approx((10.0 - 2.0) * float(surface), rel=1e-4)
+    assert near["total"] - far["total"] == pytest.approx((10.0 - 2.0) * surface, rel=1e-4)
     off = Trainer(tiny_dataset, tmp_path / "off", tiny_config(mask_beyond_band=0.0), progress=False)
     assert "beyond_band" not in off._batch(torch.Generator().manual_seed(3))[0].extras
