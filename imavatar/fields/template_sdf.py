@@ -260,16 +260,16 @@ def _bake_arrays(verts: Tensor, faces: Tensor, landmarks: Tensor | None, resolut
     lo, hi = template_box(verts.double().cpu().numpy())
     out = {"lo": lo, "hi": hi}
     if not parts:
-        out["grid"] = bake_union(verts, faces, lo, hi, resolution, smooth=smooth).numpy()
+        out["grid"] = bake_union(verts, faces, lo, hi, resolution, smooth=smooth).cpu().numpy()
         return out
     face_box = None
     if landmarks is not None:
         main_cell = float(((hi - lo) / (resolution - 1)).max())
         face_box = face_grid_box(landmarks.double().cpu().numpy(), main_cell, face)
     main, *rest = bake_parts(verts, faces, lo, hi, resolution, smooth=smooth, face_box=face_box)
-    out["grid"] = main.numpy()
+    out["grid"] = main.cpu().numpy()
     for prefix, arrays in zip(("part", "face"), rest):
-        out.update({f"{prefix}_{k}": a.numpy() for k, a in zip(("grid", "lo", "hi"), arrays)})
+        out.update({f"{prefix}_{k}": a.cpu().numpy() for k, a in zip(("grid", "lo", "hi"), arrays)})
     return out
 
 
