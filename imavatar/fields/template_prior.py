@@ -21,8 +21,6 @@ A node's sources depend only on the template's canonical mesh and the grid, so t
 """
 from __future__ import annotations
 
-import hashlib
-
 import numpy as np
 import torch
 from torch import Tensor, nn
@@ -81,7 +79,7 @@ def node_sources(verts: np.ndarray, faces: np.ndarray | None, lo: np.ndarray, hi
                  sampling: str) -> tuple[np.ndarray, np.ndarray]:
     """Every node's template vertex ids [R^3, k] and weights [R^3, k] (k = 3 for "surface", 1 for "vertex"),
     from the disk cache when the same mesh and grid were seen before."""
-    from ..morphable.builtin.cache import load_or_build
+    from ..morphable.builtin.cache import array_digest, load_or_build
 
     def build() -> dict:
         if sampling == "surface":
@@ -91,12 +89,9 @@ def node_sources(verts: np.ndarray, faces: np.ndarray | None, lo: np.ndarray, hi
             bary = np.ones_like(vid, dtype=np.float64)
         return {"vid": vid.astype(np.int32), "bary": bary.astype(np.float32)}  # what the buffers hold
 
-    digest = hashlib.sha256()
-    for part in (verts.astype(np.float64), np.zeros(0) if faces is None else faces.astype(np.int64),
-                 lo.astype(np.float64), hi.astype(np.float64)):
-        digest.update(np.ascontiguousarray(part).tobytes())
-    digest.update(f"{resolution}-{sampling}-{BAND_CELLS}".encode())
-    arrays = load_or_build(f"prior-{digest.hexdigest()[:24]}", "1", build)
+    key = array_digest((verts.astype(np.float64), np.zeros(0) if faces is None else faces.astype(np.int64),
+                        lo.astype(np.float64), hi.astype(np.float64)), f"{resolution}-{sampling}-{BAND_CELLS}")
+    arrays = load_or_build(f"prior-{key}", "1", build)
     return arrays["vid"], arrays["bary"]
 
 

@@ -28,7 +28,6 @@ the sign and a rough size matter to the ray marcher.
 """
 from __future__ import annotations
 
-import hashlib
 from typing import Callable
 
 import numpy as np
@@ -231,18 +230,17 @@ def bake_head(head, resolution: int, parts: bool = False, smooth: int = 0, face:
     main cell. The box is the unsmoothed template's, as the deformation prior's is. A few seconds at 128^3
     (5-12 s with smoothing, about 2 s more for the face grid) on every avatar started from a head, so the
     grids are cached on disk (morphable/builtin/cache.py) under a digest of the template and the settings."""
-    from ..morphable.builtin.cache import load_or_build
+    from ..morphable.builtin.cache import array_digest, load_or_build
 
     with torch.no_grad():
         verts = head.canonical_mesh()
         landmarks = (head.landmarks(verts[None], "the template sdf's face grid")[0]
                      if parts and face > 0 and getattr(getattr(head, "spec", None), "has_landmarks", False) else None)
-    digest = hashlib.sha256()
-    for part in (verts, head.faces, landmarks if landmarks is not None else torch.zeros(0)):
-        digest.update(np.ascontiguousarray(part.detach().double().cpu().numpy()).tobytes())
-    digest.update(repr((resolution, bool(parts), int(smooth), float(face), BAND_CELLS, SMALL_PART, PART_CELL,
-                        PART_PAD, FACE_PAD, FACE_DEPTH, FACE_RAMP)).encode())
-    arrays = load_or_build(f"template-sdf-{digest.hexdigest()[:24]}", BAKE_VERSION,
+    key = array_digest((verts.double().cpu().numpy(), head.faces.cpu().numpy().astype(np.int64),
+                        np.zeros(0) if landmarks is None else landmarks.double().cpu().numpy()),
+                       repr((resolution, bool(parts), int(smooth), float(face), BAND_CELLS, SMALL_PART, PART_CELL,
+                             PART_PAD, FACE_PAD, FACE_DEPTH, FACE_RAMP)))
+    arrays = load_or_build(f"template-sdf-{key}", BAKE_VERSION,
                            lambda: _bake_arrays(verts, head.faces, landmarks, resolution, parts, smooth, face))
     t = {k: torch.from_numpy(v) for k, v in arrays.items()}
     out = (t["grid"], t["lo"], t["hi"])

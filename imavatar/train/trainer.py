@@ -164,11 +164,15 @@ class Trainer:
         return self.cfg.semantic_priors and self.cfg.hair_clearance_weight > 0 and self.has_semantics
 
     @property
+    def _weighs_beyond(self) -> bool:
+        """whether hair, clothing and other rays take a mask weight of their own (--mask-weight-beyond)"""
+        return self.cfg.mask_weight_beyond is not None and self.cfg.mask_weight_beyond != self.cfg.mask_weight
+
+    @property
     def _weighs_band(self) -> bool:
-        """whether background rays beside hair and clothing take --mask-weight-beyond (--mask-beyond-band)"""
+        """whether background rays beside hair and clothing take it too (--mask-beyond-band)"""
         cfg = self.cfg
-        return (cfg.semantic_priors and cfg.mask_beyond_band > 0 and cfg.mask_weight_beyond is not None
-                and cfg.mask_weight_beyond != cfg.mask_weight and self.has_semantics)
+        return cfg.semantic_priors and cfg.mask_beyond_band > 0 and self._weighs_beyond and self.has_semantics
 
     @property
     def has_semantics(self) -> bool:
@@ -324,7 +328,7 @@ class Trainer:
         # per-rank losses are means over this rank's rays; rescale to the global batch
         ray_share = hit.shape[0] / cfg.rays
         total = (terms["rgb"] + cfg.mask_weight * terms["mask"]) * ray_share
-        if semantic is not None and cfg.mask_weight_beyond is not None and cfg.mask_weight_beyond != cfg.mask_weight:
+        if semantic is not None and self._weighs_beyond:
             beyond = torch.isin(semantic, torch.tensor(sem.BEYOND, device=semantic.device))
             if band is not None:  # a surface where the background borders hair: pushed in as hard as hair pulls
                 beyond = beyond | (band & hit)

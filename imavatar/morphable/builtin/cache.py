@@ -6,6 +6,7 @@ read, or that another code version wrote, is rebuilt with a warning, never used.
 """
 from __future__ import annotations
 
+import hashlib
 import os
 import tempfile
 import warnings
@@ -23,6 +24,16 @@ def cache_dir() -> Path:
         return Path(os.environ[ENV_VAR])
     base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
     return Path(base) / "imavatar"
+
+
+def array_digest(arrays, settings: str) -> str:
+    """24 hex digits of sha256 over the arrays' bytes (in their dtypes, C order) and a settings string: the
+    name of an entry built from them."""
+    digest = hashlib.sha256()
+    for a in arrays:
+        digest.update(np.ascontiguousarray(a).tobytes())
+    digest.update(settings.encode())
+    return digest.hexdigest()[:24]
 
 
 def cache_path(name: str, version: str) -> Path:
