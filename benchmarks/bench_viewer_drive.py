@@ -38,7 +38,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
-TARGETS = {"window_fps": (">=", 25.0), "latency_ms": ("<=", 100.0)}
+TARGETS = {"window_fps": (">=", 25.0), "latency_ms": ("<=", 50.0)}  # the issue's: capture to photon <= 50 ms mean
 
 
 def xvfb():

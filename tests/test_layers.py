@@ -16,7 +16,7 @@ _MORPHABLE_CORE = ["imavatar.morphable." + m for m in
                    ("spec", "lbs", "params", "named", "head", "flame", "safe_pickle", "subdivide")]
 _VIEWER = ["viewer." + m for m in (
     "params", "camera", "geometry", "shading", "sequence", "distribution", "reference_raster", "source", "render_worker",
-    "checkpoint", "gpu_renderer", "implicit", "output", "headless", "drive_thread", "drive_headless")]
+    "checkpoint", "gpu_renderer", "implicit", "output", "headless", "drive_thread", "drive_process", "drive_headless")]
 # the window's modules come after `imavatar drive`, whose flags --drive shares
 _VIEWER_WINDOW = ["viewer." + m for m in ("drive_options", "widgets", "drive_panel", "ui", "window", "app", "__main__")]
 

@@ -19,6 +19,8 @@ Modules, each importing only the ones before it:
   headless                            the EGL surface
   drive_thread, drive_headless        a face driving the avatar (imavatar/drive) off the render loop;
                                       every frame of a video, headless
+  drive_process                       the window's driver in a process of its own (no shared
+                                      interpreter lock with the render loop)
   drive_options                       --drive's flags (shared with `imavatar drive`)
   widgets, drive_panel, ui            the panel's helpers, its Drive section, the whole panel
   window, app                         the GLFW window and the command line

@@ -143,12 +143,20 @@ def run(args) -> int:
 
 
 def _open_drive(args):
-    """--drive SOURCE -> a DriveSession (opened, not started), or None."""
+    """--drive SOURCE -> None, or opened, not started: for --headless a DriveSession stepped in this thread
+    (every frame in order), for the window a DriveProcess (the driver never waits for the render loop)."""
     from .drive_options import drive_options
-    from .drive_thread import open_drive
 
     options = drive_options(args)
-    return None if options is None else open_drive(options, args.src)
+    if options is None:
+        return None
+    if args.headless:
+        from .drive_thread import open_drive
+
+        return open_drive(options, args.src)
+    from .drive_process import DriveProcess
+
+    return DriveProcess(options, args.src)
 
 
 def main(argv: list[str] | None = None) -> int:

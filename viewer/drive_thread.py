@@ -155,6 +155,9 @@ class DriveSession:
         finally:
             self.ended = True
             self.slot.close()
+            wake = self.on_result  # the window shows that the source ended
+            if wake is not None:
+                wake()
 
     def _gate(self) -> bool:
         """Before each frame: the panel's commands, the wait while paused -> whether to stop."""

@@ -242,7 +242,7 @@ def _camera_input(app: ViewerApp, imgui) -> bool:
 def run_window(args, source: AvatarSource, state: AvatarState, camera: OrbitCamera,
                distribution: ParameterDistribution | None, drive=None) -> int:
     """Open the window, then poll, update, draw and swap until it closes (or SIGTERM).
-    drive: a viewer/drive_thread.DriveSession (opened, not started) the avatar follows."""
+    drive: a viewer/drive_process.DriveProcess (opened, not started) the avatar follows."""
     check_display()
     from imgui_bundle import imgui  # before glfw: both ship a libglfw, imgui_bundle picks the right one
 
