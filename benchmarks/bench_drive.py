@@ -1,7 +1,8 @@
 """Driving an avatar from a video: how well the driver's face is fitted, and how long each stage takes.
 
     python benchmarks/bench_drive.py [--driver builtin:1] [--avatar builtin:0] [--seed 7] [--frames 150]
-                                     [--motion moderate test] [--work DIR] [--json out.json]
+                                     [--motion moderate test] [--skin procedural photo] [--work DIR]
+                                     [--json out.json]
 
 The driver is a synthetic subject other than the avatar's: `imavatar synth --subject DRIVER` renders a test
 sequence of known parameters at 480 px (no supersampling), each frame goes in the middle of a white 640x480
@@ -10,16 +11,23 @@ frame (a webcam's size) of an mp4, and `imavatar drive AVATAR --source it.mp4 --
 DIR/flame_params.json against the render's truth (the built-in identity space's head, its shape fitted on the
 first 25 frames, against the subject's own parameters), over the frames fitted one by one:
 
-  jaw_corr     correlation of the fitted and the true jaw opening (pitch)
-  neck_deg     mean angle between the fitted and the true neck rotation, degrees
-  expr10_corr  mean correlation of the 10 expression components with the largest true spread
+  jaw_corr      correlation of the fitted and the true jaw opening (pitch)
+  neck_deg      mean angle between the fitted and the true neck rotation, degrees
+  expr_pc_corr  the expression: mean correlation along the principal directions of the true expression's
+                displacement of the face (up to 10, those carrying >= 1 % of its spread), in an orthonormal
+                basis of the head's expression space (expression_coordinates: the built-in coefficients are
+                not identifiable, so the target is judged here)
+  expr10_corr   mean correlation of the 10 coefficients with the largest true spread (the former figure;
+                it also scores which of two equivalent coefficient vectors the fit chose)
 
 "all frames" adds the identity's batch-fitted first frames; "smoothed" is DIR/retargeted.json (absolute mode:
 the same fit after the One Euro filter, what the avatar receives). The row "truth (68)" feeds the same per-frame
 fit the subject's true 68 landmarks instead of the face mesh's: what is left is the fit's own share of the error. Motions: `test` is the synthetic benchmark's test
 split (expressions 2-4x the training norm over 20 components, jaw 0.2-0.45 rad, neck 0.16-0.3 rad: the mouth
 moves mostly by expression); `moderate` a talking driver (expressions 1-2x over 10 components, jaw 0-0.35 rad,
-neck 0.05-0.3 rad). Latency: DIR/timing.json (frames fitted one by one) of the moderate motion, driven twice:
+neck 0.05-0.3 rad). Skins: `procedural` is the synthetic heads' own colours; `photo` projects a photograph's
+skin, eyes, lips and hair onto the driver (`imavatar synth --texture photo`, scikit-image's astronaut): the face
+mesh sees a face closer to a camera's, and the same parameters (same seed). Latency: DIR/timing.json (frames fitted one by one) of the moderate motion, driven twice:
 "live" without the mp4 encoder (--no-video; a window shows the mesh view and encodes nothing) and "recording"
 with it (the encoder competes for the two cores), with the machine's load average, which shifts every figure on
 a shared machine.
@@ -46,17 +54,18 @@ MOTIONS = {
     "moderate": ["--test-expr-scale", "1", "2", "--test-expr-components", "10", "--test-jaw", "0", "0.35",
                  "--test-neck", "0.05", "0.3", "--syllable-frames", "3"],
 }
-TARGETS = {"jaw_corr": (">=", 0.95), "neck_deg": ("<=", 2.0), "expr10_corr": (">=", 0.8),
+SKINS = {"procedural": [], "photo": ["--texture", "photo"]}
+TARGETS = {"jaw_corr": (">=", 0.95), "neck_deg": ("<=", 2.0), "expr_pc_corr": (">=", 0.8),
            "capture_to_output_ms": ("<=", 50.0)}
 
 
-def synthesise(driver: str, seed: int, frames: int, motion: str, out: Path) -> Path:
+def synthesise(driver: str, seed: int, frames: int, motion: str, out: Path, skin: str = "procedural") -> Path:
     from imavatar.cli import main
 
     if not (out / "test" / "flame_params.json").is_file():
         rc = main(["synth", "--subject", driver, "--res", str(RES), "--train-frames", "2", "--test-frames",
                    str(frames), "--seed", str(seed), "--supersample", "1", "--out", str(out), "--quiet",
-                   "--overwrite", *MOTIONS[motion]])
+                   "--overwrite", *MOTIONS[motion], *SKINS[skin]])
         if rc:
             raise SystemExit(f"imavatar synth failed ({rc})")
     return out / "test"
@@ -79,14 +88,40 @@ def driver_video(seq: Path, path: Path) -> None:
             video.add(frame)
 
 
-def accuracy(expression: np.ndarray, pose: np.ndarray, true_expr: np.ndarray, true_pose: np.ndarray) -> dict:
-    """Fitted vs true expression [N, 50] and pose [N, 15] -> the three figures."""
+def expression_coordinates() -> np.ndarray:
+    """[r, 50]: expression coefficients -> coordinates of the face's displacement (metres) in an orthonormal
+    basis of the driver head's expression space (r = its rank). Coefficients of the built-in heads are not
+    identifiable: the space has 50 named components but rank 40 ("smile" = "smile left" + "smile right", and
+    nine more such pairs), so two coefficient vectors can move every vertex alike. Coordinates can't."""
+    from imavatar.drive.identity import driver_head
+
+    E = np.asarray(driver_head().spec.expr_dirs, np.float64)  # [V, 50, 3]
+    _, S, Vt = np.linalg.svd(E.transpose(0, 2, 1).reshape(-1, E.shape[1]), full_matrices=False)
+    rank = int((S > S[0] * 1e-6).sum())
+    return S[:rank, None] * Vt[:rank]
+
+
+def principal_corr(coords: np.ndarray, true_coords: np.ndarray, most: int = 10, share: float = 0.01) -> float:
+    """Fitted vs true coordinates [N, r] -> mean correlation along the principal directions of the truth's
+    spread that carry at least `share` of it (at most `most` of them)."""
+    centred = true_coords - true_coords.mean(0)
+    var, vecs = np.linalg.eigh(centred.T @ centred)
+    var, vecs = var[::-1], vecs[:, ::-1]
+    keep = vecs[:, :max(1, min(most, int((var >= share * var.sum()).sum())))]
+    a, b = coords @ keep, true_coords @ keep
+    return float(np.mean([np.corrcoef(a[:, j], b[:, j])[0, 1] for j in range(keep.shape[1])]))
+
+
+def accuracy(expression: np.ndarray, pose: np.ndarray, true_expr: np.ndarray, true_pose: np.ndarray,
+             coordinates: np.ndarray) -> dict:
+    """Fitted vs true expression [N, 50] and pose [N, 15] -> the figures (coordinates: expression_coordinates())."""
     from scipy.spatial.transform import Rotation
 
     rel = Rotation.from_rotvec(pose[:, 3:6]).inv() * Rotation.from_rotvec(true_pose[:, 3:6])
     top = np.argsort(true_expr.std(0))[::-1][:10]
     return {"jaw_corr": float(np.corrcoef(pose[:, 6], true_pose[:, 6])[0, 1]),
             "neck_deg": float(np.degrees(rel.magnitude()).mean()),
+            "expr_pc_corr": principal_corr(expression @ coordinates.T, true_expr @ coordinates.T),
             "expr10_corr": float(np.mean([np.corrcoef(expression[:, k], true_expr[:, k])[0, 1] for k in top])),
             "frames": int(len(pose))}
 
@@ -108,26 +143,29 @@ def truth_keypoint_fit(seq, identity_frames: int, focal: float) -> tuple[np.ndar
     return np.stack([p[0] for p in params]), np.stack([p[1] for p in params])
 
 
-def run_motion(args, motion: str, work: Path) -> tuple[list[dict], dict]:
+def run_motion(args, motion: str, skin: str, work: Path, coordinates: np.ndarray) -> tuple[list[dict], dict]:
+    """One driver video: its accuracy rows, and (procedural skin) the latencies and the truth (68) row."""
     from imavatar.cli import main
     from imavatar.data.format import read_parameters, read_sequence
 
-    seq_dir = synthesise(args.driver, args.seed, args.frames, motion, work / f"synth_{motion}")
+    name = motion if skin == "procedural" else f"{motion}_{skin}"
+    seq_dir = synthesise(args.driver, args.seed, args.frames, motion, work / f"synth_{name}", skin)
     truth = read_sequence(seq_dir, check_images="none")
     focal = -float(truth.intrinsics[0])  # fx / S of the render; S is the 640x480 frame's shorter side
-    video = work / f"driver_{motion}.mp4"
+    video = work / f"driver_{name}.mp4"
     driver_video(seq_dir, video)
-    out = work / f"drive_{motion}"
+    out = work / f"drive_{name}"
     drive = ["drive", args.avatar, "--source", str(video), "--mode", "absolute", "--focal", f"{focal}",
              "--identity-frames", str(args.identity_frames), "--overwrite", "--quiet", "--no-images"]
     timings = {}
-    for name, extra in (("recording", []), ("live", ["--no-video"])):
-        folder = out if name == "recording" else work / f"drive_{motion}_live"
+    runs = (("recording", []), ("live", ["--no-video"])) if skin == "procedural" else (("recording", []),)
+    for run, extra in runs:
+        folder = out if run == "recording" else work / f"drive_{name}_live"
         load_before = os.getloadavg()
         if main(drive + ["--out", str(folder)] + extra):
             raise SystemExit("imavatar drive failed")
-        timings[name] = json.loads((folder / "timing.json").read_text())["summary"]
-        timings[name]["load_average_before"], timings[name]["load_average_after"] = list(load_before), \
+        timings[run] = json.loads((folder / "timing.json").read_text())["summary"]
+        timings[run]["load_average_before"], timings[run]["load_average_after"] = list(load_before), \
             list(os.getloadavg())
     fitted = read_sequence(out, check_images="none")
     live = [i for i, f in enumerate(fitted.frames) if not f.extra["calibration"]]
@@ -136,13 +174,16 @@ def run_motion(args, motion: str, work: Path) -> tuple[list[dict], dict]:
     got_e = np.stack([f.expression for f in fitted.frames])
     got_p = np.stack([f.pose for f in fitted.frames])
     sm_e, sm_p = read_parameters(out / "retargeted.json")  # absolute mode: the fit, One Euro smoothed
-    rows = [dict(motion=motion, keypoints="face mesh",
-                 **accuracy(got_e[live], got_p[live], true_e[live], true_p[live])),
-            dict(motion=motion, keypoints="face mesh, all frames", **accuracy(got_e, got_p, true_e, true_p)),
-            dict(motion=motion, keypoints="face mesh, smoothed",
-                 **accuracy(sm_e[live], sm_p[live], true_e[live], true_p[live]))]
-    e, p = truth_keypoint_fit(truth, args.identity_frames, focal)
-    rows.append(dict(motion=motion, keypoints="truth (68)", **accuracy(e[live], p[live], true_e[live], true_p[live])))
+    row = dict(motion=motion, skin=skin)
+    rows = [dict(row, keypoints="face mesh",
+                 **accuracy(got_e[live], got_p[live], true_e[live], true_p[live], coordinates)),
+            dict(row, keypoints="face mesh, all frames", **accuracy(got_e, got_p, true_e, true_p, coordinates)),
+            dict(row, keypoints="face mesh, smoothed",
+                 **accuracy(sm_e[live], sm_p[live], true_e[live], true_p[live], coordinates))]
+    if skin == "procedural":  # the truth is the skin's: the same parameters under either
+        e, p = truth_keypoint_fit(truth, args.identity_frames, focal)
+        rows.append(dict(row, keypoints="truth (68)",
+                         **accuracy(e[live], p[live], true_e[live], true_p[live], coordinates)))
     return rows, timings
 
 
@@ -156,14 +197,17 @@ def report(rows: list[dict], timing: dict, args) -> None:
     print(f"driver {args.driver} (seed {args.seed}, {args.frames} frames at {RES} px in {FRAME[0]}x{FRAME[1]}), "
           f"avatar {args.avatar}, mode absolute, identity from the first {args.identity_frames} frames")
     print()
-    print(f"{'motion':9s} {'keypoints':22s} {'frames':>6s} {'jaw corr':>9s} {'neck deg':>9s} {'expr10 corr':>12s}")
+    print(f"{'motion':9s} {'skin':11s} {'keypoints':22s} {'frames':>6s} {'jaw corr':>9s} {'neck deg':>9s} "
+          f"{'expr PC corr':>13s} {'coeff10 corr':>13s}")
     for r in rows:
-        print(f"{r['motion']:9s} {r['keypoints']:22s} {r['frames']:6d} {r['jaw_corr']:9.3f} {r['neck_deg']:9.2f} "
-              f"{r['expr10_corr']:12.3f}")
+        print(f"{r['motion']:9s} {r['skin']:11s} {r['keypoints']:22s} {r['frames']:6d} {r['jaw_corr']:9.3f} "
+              f"{r['neck_deg']:9.2f} {r['expr_pc_corr']:13.3f} {r['expr10_corr']:13.3f}")
     for r in rows:
         if r["keypoints"] == "face mesh":
-            print(f"  {r['motion']}: jaw {_met('jaw_corr', r['jaw_corr'])}, neck {_met('neck_deg', r['neck_deg'])}, "
-                  f"expression {_met('expr10_corr', r['expr10_corr'])}")
+            print(f"  {r['motion']}, {r['skin']}: jaw {_met('jaw_corr', r['jaw_corr'])}, "
+                  f"neck {_met('neck_deg', r['neck_deg'])}, expression {_met('expr_pc_corr', r['expr_pc_corr'])}")
+    if timing is None:
+        return
     print()
     rec, live = timing["recording"], timing["live"]
     print(f"latency at {FRAME[0]}x{FRAME[1]}, moderate motion ({live['frames_timed']} frames fitted one by one; "
@@ -190,6 +234,7 @@ def main() -> int:
     p.add_argument("--frames", type=int, default=150)
     p.add_argument("--identity-frames", type=int, default=25)
     p.add_argument("--motion", nargs="+", default=["moderate", "test"], choices=sorted(MOTIONS))
+    p.add_argument("--skin", nargs="+", default=["procedural", "photo"], choices=sorted(SKINS))
     p.add_argument("--work", default=None, help="keep the renders and outputs here (reused when present)")
     p.add_argument("--json", default=None, help="also write the figures here")
     args = p.parse_args()
@@ -199,10 +244,13 @@ def main() -> int:
         work.mkdir(parents=True, exist_ok=True)
         rows, timing = [], None
         t0 = time.perf_counter()
-        for motion in args.motion:
-            r, t = run_motion(args, motion, work)
-            rows += r
-            timing = t if motion == "moderate" or timing is None else timing  # latency: the moderate run's
+        coordinates = expression_coordinates()
+        for skin in args.skin:
+            for motion in args.motion:
+                r, t = run_motion(args, motion, skin, work, coordinates)
+                rows += r
+                if "live" in t and (motion == "moderate" or timing is None):  # latency: the moderate run's
+                    timing = t
         report(rows, timing, args)
         print(f"\n({time.perf_counter() - t0:.0f} s in all)")
         if args.json:
