@@ -73,6 +73,14 @@ class TrainConfig:
     """occupancy = sigmoid(-alpha * sdf) in the mask loss. Its softness holds back what grows beyond the template:
     at 200 the astronaut's whole-mask PSNR was 27.2 against 23.4 dB but its IoU 0.909 against 0.947, builtin:1's
     21.5 dB and 0.898 against 21.2 and 0.934 (docs/design-notes.md 18)"""
+    mask_alpha_factor: float = 1.0
+    """the mask term's alpha is multiplied by this every --mask-alpha-every steps (IDR's schedule: x2 at milestones),
+    so the silhouette is placed while the occupancy is soft and sharpened after (1 = alpha fixed). At 2 every 250
+    steps (12 and 10 minutes): builtin:1's IoU 0.914 against 0.934, whole mask 21.5 against 21.2 dB; the astronaut's
+    IoU 0.876 against 0.947, whole mask 27.2 against 23.4 dB: it grows past the person as at alpha 200
+    (docs/design-notes.md 18)"""
+    mask_alpha_every: int = 250
+    """steps between the mask alpha's milestones"""
     flame_weight: float = 1.0
     """lambda_FL of Eq. 14; 0 disables the FLAME loss (the paper's 'Ours-')"""
     flame_e: float = 1000.0
@@ -254,12 +262,16 @@ class TrainConfig:
         for name in ("init_geometry_steps", "init_deformation_steps", "lr_warmup"):
             if getattr(self, name) < 0:
                 raise ImavatarError(f"--{name.replace('_', '-')} must be >= 0, got {getattr(self, name)}")
+        if not (self.mask_alpha > 0 and self.mask_alpha_factor >= 1):
+            raise ImavatarError(f"--mask-alpha must be > 0 and --mask-alpha-factor >= 1 (1 = fixed), got "
+                                f"{self.mask_alpha} and {self.mask_alpha_factor}")
         if self.flame_distance_weight < 0 or not 0 < self.flame_distance_decay <= 1:
             raise ImavatarError(f"--flame-distance-weight must be >= 0 and --flame-distance-decay in (0, 1], got "
                                 f"{self.flame_distance_weight} and {self.flame_distance_decay}")
         for name, value in (("rays", self.rays), ("val_every", self.val_every), ("ckpt_every", self.ckpt_every),
                             ("mesh_refresh_every", self.tracing.mesh_refresh_every),
                             ("flame_distance_every", self.flame_distance_every),
+                            ("mask_alpha_every", self.mask_alpha_every),
                             ("albedo_smoothness_points", self.albedo_smoothness_points)):
             if value < 1:
                 raise ImavatarError(f"--{name.replace('_', '-')} must be >= 1, got {value}")

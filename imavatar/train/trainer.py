@@ -323,8 +323,9 @@ class Trainer:
         hit = out.hit[0]
         inside = hit & gt_mask
         outside = ~inside & out.sdf_valid[0]
+        alpha = L.milestone_weight(cfg.mask_alpha, cfg.mask_alpha_factor, cfg.mask_alpha_every, self.step)
         terms = {"rgb": L.rgb_loss(out.rgb[0], gt_rgb, inside),
-                 "mask": L.mask_loss(out.sdf[0], gt_mask.float(), outside, cfg.mask_alpha)}
+                 "mask": L.mask_loss(out.sdf[0], gt_mask.float(), outside, alpha)}
         # per-rank losses are means over this rank's rays; rescale to the global batch
         ray_share = hit.shape[0] / cfg.rays
         total = (terms["rgb"] + cfg.mask_weight * terms["mask"]) * ray_share
@@ -332,7 +333,7 @@ class Trainer:
             beyond = torch.isin(semantic, torch.tensor(sem.BEYOND, device=semantic.device))
             if band is not None:  # a surface where the background borders hair: pushed in as hard as hair pulls
                 beyond = beyond | (band & hit)
-            terms["mask_beyond"] = L.mask_loss(out.sdf[0], gt_mask.float(), outside & beyond, cfg.mask_alpha)
+            terms["mask_beyond"] = L.mask_loss(out.sdf[0], gt_mask.float(), outside & beyond, alpha)
             total = total + (cfg.mask_weight_beyond - cfg.mask_weight) * terms["mask_beyond"] * ray_share
         if self.uses_flame_loss and out.fields:
             gt, near = self.pseudo_gt(out.x_c[0])

@@ -258,3 +258,19 @@ def test_background_rays_beside_hair_take_the_beyond_weight(tiny_dataset, tmp_pa
     assert near["total"] - far["total"] == pytest.approx((10.0 - 2.0) * surface, rel=1e-4)
     off = Trainer(tiny_dataset, tmp_path / "off", tiny_config(mask_beyond_band=0.0), progress=False)
     assert "beyond_band" not in off._batch(torch.Generator().manual_seed(3))[0].extras
+
+
+def test_the_mask_alpha_sharpens_at_its_milestones(tiny_dataset, tmp_path):
+    from imavatar.models import losses as L
+
+    trainer = Trainer(tiny_dataset, tmp_path / "run", tiny_config(mask_alpha_factor=2.0, mask_alpha_every=5),
+                      progress=False)
+    rb, cond, rays = trainer._batch(torch.Generator().manual_seed(3))
+    out = trainer.renderer(rays, cond)
+    outside = ~(out.hit[0] & rb.mask) & out.sdf_valid[0]
+    for step, alpha in ((0, 50.0), (4, 50.0), (5, 100.0), (12, 200.0)):
+        trainer.step = step
+        got = float(trainer.losses(rb, out, torch.Generator().manual_seed(4), cond)["mask"].detach())
+        assert got == pytest.approx(float(L.mask_loss(out.sdf[0], rb.mask.float(), outside, alpha).detach()), rel=1e-6)
+    with pytest.raises(ImavatarError, match="--mask-alpha-factor"):
+        tiny_config(mask_alpha_factor=0.5).validate()
