@@ -77,3 +77,21 @@ def test_the_newest_frame_wins_and_stale_ones_are_dropped():
     assert got == ["fresh"]
     slot.close()
     assert slot.take(1.0) is None and slot.closed
+
+
+@pytest.mark.parametrize("what", ["a file", "a folder"])
+def test_a_camera_that_cannot_be_opened_is_one_line(tmp_path, what):
+    """A device node that exists but will not stream (busy with another program, or not a camera): ffmpeg's
+    refusal becomes one line naming the camera, without waiting for frames."""
+    import time
+
+    from imavatar.drive.sources import WebcamSource
+
+    device = tmp_path / "video3"
+    device.write_bytes(b"") if what == "a file" else device.mkdir()
+    t0 = time.monotonic()
+    with pytest.raises(ImavatarError) as err:
+        WebcamSource(3, device=str(device))
+    message = str(err.value)
+    assert message.startswith("webcam:3: cannot open") and str(device) in message and "\n" not in message
+    assert time.monotonic() - t0 < 20
