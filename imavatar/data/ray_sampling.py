@@ -106,15 +106,31 @@ def sample_from_tiles(weights: Tensor, H: int, W: int, n: int, generator: torch.
     return rows * W + cols
 
 
+def silhouette_band(mask: Tensor, radius: int) -> Tensor:
+    """Row-major indices [M] of the pixels within `radius` pixels (a square window) of the edge of mask [H, W]
+    bool: those whose window holds both the person and the background, on either side of the edge."""
+    m = mask.float()[None, None]
+    k = 2 * int(radius) + 1
+    grown = torch.nn.functional.max_pool2d(m, k, stride=1, padding=int(radius))[0, 0] > 0
+    shrunk = -torch.nn.functional.max_pool2d(-m, k, stride=1, padding=int(radius))[0, 0] > 0
+    return torch.nonzero((grown & ~shrunk).reshape(-1))[:, 0]
+
+
 def sample_rays(item: dict, n_rays: int, generator: torch.Generator | None = None,
-                tile_weights: Tensor | None = None, weighted: int = 0) -> RayBatch:
+                tile_weights: Tensor | None = None, weighted: int = 0, edge: int = 0, edge_radius: int = 1) -> RayBatch:
     """A training batch of n_rays rays of one frame: `weighted` of them drawn from cells of a grid in proportion
-    to tile_weights [T, T] (sample_from_tiles), the rest half uniform, half inside its keypoint bbox."""
+    to tile_weights [T, T] (sample_from_tiles), `edge` of them uniformly from the pixels within edge_radius of
+    its silhouette's edge (silhouette_band; none when the mask has no edge), the rest half uniform, half inside
+    its keypoint bbox."""
     H, W = item["mask"].shape
     where = f"frame {int(item['index'])} of sequence '{item.get('sequence', '?')}'"
-    index = sample_pixel_indices(H, W, item["bbox"], n_rays - weighted, generator, where)
+    band = silhouette_band(item["mask"], edge_radius) if edge else None
+    edge = edge if band is not None and len(band) else 0
+    index = sample_pixel_indices(H, W, item["bbox"], n_rays - weighted - edge, generator, where)
     if weighted:
         index = torch.cat([index, sample_from_tiles(tile_weights, H, W, weighted, generator)])
+    if edge:
+        index = torch.cat([index, band[_choose(len(band), edge, generator)]])
     return gather_rays(item, index)
 
 

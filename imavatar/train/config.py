@@ -42,6 +42,15 @@ class TrainConfig:
     error_sampling: float = 0.0
     """share of each step's rays drawn where the avatar is still wrong (a 16x16 map of the rays' errors shared by
     all frames, train/error_tiles.py); the rest are half uniform, half in the face box"""
+    edge_rays: float = 0.0
+    """share of each step's rays drawn from the frame's own silhouette edge: the pixels within --edge-radius of
+    where its mask changes, on both sides, where the avatar's outline is decided (0 = off). 12 and 10 minutes: at 0.2
+    builtin:1's IoU 0.944 and whole mask 23.5 dB against 0.934 and 21.2, but the astronaut's IoU 0.896 against
+    0.947 (it grows at the shoulders); at 0.1 with --mask-beyond-band 0.03 the astronaut 0.954 and 23.7 dB (both
+    its targets), builtin:1 0.955 and 21.2, but builtin:9's whole mask 21.5 against 24.0 dB (its hair's edge pulled
+    in) and the demo 29.93 dB / 4.50 deg against 29.69 / 4.44 (docs/design-notes.md 18)"""
+    edge_radius: float = 0.02
+    """half-width of that edge band, as a share of the image's size (at least one pixel)"""
     lr: float = 5e-4
     """Adam learning rate (the paper uses 1e-4 over days; short CPU runs need more)"""
     lr_warmup: int = 100
@@ -285,6 +294,9 @@ class TrainConfig:
             raise ImavatarError(f"--grad-clip must be >= 0 (0 = off), got {self.grad_clip}")
         if not 0 <= self.error_sampling < 1:
             raise ImavatarError(f"--error-sampling must be in [0, 1) (a share of the rays), got {self.error_sampling}")
+        if not (0 <= self.edge_rays and self.error_sampling + self.edge_rays < 1 and 0 < self.edge_radius < 0.5):
+            raise ImavatarError(f"--edge-rays must be >= 0 with --error-sampling + --edge-rays < 1, and --edge-radius in "
+                                f"(0, 0.5), got {self.edge_rays}, {self.error_sampling} and {self.edge_radius}")
         for name, value in (("table_lr_factor", self.table_lr_factor), ("shading_lr_factor", self.shading_lr_factor),
                             ("geometry_lr_factor", self.geometry_lr_factor),
                             ("sdf_residual_beta", self.sdf_residual_beta),

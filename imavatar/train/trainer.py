@@ -266,7 +266,9 @@ class Trainer:
         item = self.dataset[idx]
         weighted = round(self.cfg.rays * self.cfg.error_sampling)
         weights = self.error_tiles.weights() if weighted else None
-        rb = sample_rays(item, self.cfg.rays, generator, weights, weighted)
+        H, W = item["mask"].shape
+        rb = sample_rays(item, self.cfg.rays, generator, weights, weighted, round(self.cfg.rays * self.cfg.edge_rays),
+                         max(1, round(self.cfg.edge_radius * max(H, W))))
         if self._weighs_band and "semantic" in item:
             H, W = item["mask"].shape
             band = sem.beyond_band(item["semantic"].numpy(), round(self.cfg.mask_beyond_band * max(H, W)))

@@ -10,7 +10,8 @@ from imavatar.data.camera import intrinsics_matrix, project
 from imavatar.data.dataset import FrameDataset
 from imavatar.data.format import read_sequence
 from imavatar.data.images import encode_normals
-from imavatar.data.ray_sampling import all_rays, bbox_pixel_range, sample_pixel_indices, sample_rays
+from imavatar.data.ray_sampling import (all_rays, bbox_pixel_range, sample_pixel_indices, sample_rays,
+                                        silhouette_band)
 from imavatar.data.splits import load_split
 from imavatar.errors import ImavatarError
 
@@ -140,6 +141,38 @@ def test_ray_sampler_halves_and_values(seq_dir):
     # same generator state -> same batch
     again = sample_rays(item, n, generator=torch.Generator().manual_seed(0))
     assert torch.equal(again.pixel_index, batch.pixel_index)
+
+
+def _band_reference(mask: np.ndarray, radius: int) -> np.ndarray:
+    """Slow twin of silhouette_band: a pixel whose window (clipped to the image) holds both values."""
+    H, W = mask.shape
+    out = np.zeros((H, W), bool)
+    for r in range(H):
+        for c in range(W):
+            window = mask[max(r - radius, 0):r + radius + 1, max(c - radius, 0):c + radius + 1]
+            out[r, c] = window.any() and not window.all()
+    return out
+
+
+@pytest.mark.parametrize("radius", [1, 3])
+def test_the_silhouette_band_and_the_edge_rays(seq_dir, radius):
+    rng = np.random.default_rng(radius)
+    mask = np.zeros((23, 31), bool)
+    mask[5:17, 8:25] = True
+    mask[rng.random(mask.shape) < 0.05] ^= True  # specks: edges inside and out
+    mask[18:, :] = True  # the person runs off the bottom of the image: the image's border is no edge
+    got = np.zeros(mask.size, bool)
+    got[silhouette_band(torch.from_numpy(mask), radius).numpy()] = True
+    np.testing.assert_array_equal(got.reshape(mask.shape), _band_reference(mask, radius))
+    assert not silhouette_band(torch.ones(6, 6, dtype=torch.bool), 2).numel()  # no edge, no band
+
+    item = FrameDataset(read_sequence(seq_dir), progress=False)[3]
+    band = set(silhouette_band(item["mask"], radius).tolist())
+    batch = sample_rays(item, 101, torch.Generator().manual_seed(0), edge=30, edge_radius=radius)
+    assert len(batch) == 101 and set(batch.pixel_index[-30:].tolist()) <= band
+    assert len(set(batch.pixel_index[-30:].tolist())) == 30 <= len(band)  # without repeats while there are enough
+    empty = dict(item, mask=torch.zeros_like(item["mask"]))  # no silhouette: every ray the usual way
+    assert len(sample_rays(empty, 101, torch.Generator().manual_seed(0), edge=30, edge_radius=radius)) == 101
 
 
 def test_sampler_small_bbox_and_errors():

@@ -274,3 +274,17 @@ def test_the_mask_alpha_sharpens_at_its_milestones(tiny_dataset, tmp_path):
         assert got == pytest.approx(float(L.mask_loss(out.sdf[0], rb.mask.float(), outside, alpha).detach()), rel=1e-6)
     with pytest.raises(ImavatarError, match="--mask-alpha-factor"):
         tiny_config(mask_alpha_factor=0.5).validate()
+
+
+def test_edge_rays_come_from_the_frames_silhouette_edge(tiny_dataset, tmp_path):
+    from imavatar.data.ray_sampling import silhouette_band
+
+    trainer = Trainer(tiny_dataset, tmp_path / "run", tiny_config(edge_rays=0.25, edge_radius=0.05), progress=False)
+    rb, _, _ = trainer._batch(torch.Generator().manual_seed(3))
+    idx = int(torch.randint(len(trainer.dataset), (1,), generator=torch.Generator().manual_seed(3)))  # _batch's frame
+    mask = trainer.dataset[idx]["mask"]
+    band = set(silhouette_band(mask, max(1, round(0.05 * max(mask.shape)))).tolist())
+    edge = round(192 * 0.25)
+    assert len(rb) == 192 and set(rb.pixel_index[-edge:].tolist()) <= band
+    with pytest.raises(ImavatarError, match="--edge-rays"):
+        tiny_config(edge_rays=0.6, error_sampling=0.5).validate()
