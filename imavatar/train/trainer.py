@@ -270,7 +270,6 @@ class Trainer:
         rb = sample_rays(item, self.cfg.rays, generator, weights, weighted, round(self.cfg.rays * self.cfg.edge_rays),
                          max(1, round(self.cfg.edge_radius * max(H, W))))
         if self._weighs_band and "semantic" in item:
-            H, W = item["mask"].shape
             band = sem.beyond_band(item["semantic"].numpy(), round(self.cfg.mask_beyond_band * max(H, W)))
             rb.extras["beyond_band"] = torch.from_numpy(band.reshape(-1))[rb.pixel_index]
         rb = _slice_rays(rb, self.dist.shard(self.cfg.rays))
