@@ -38,7 +38,7 @@ OPEN_POLL_S = 0.5  # while the child opens (the identity space may be built firs
 def _stats(session) -> dict:
     """What the panel shows of the child's session: plain values."""
     return {"steps": session.steps, "fps": session.fps, "ms": dict(session.ms), "error": session.error,
-            "ended": session.ended, "calibrating": session.calibrating, "paused": session.paused}
+            "ended": session.ended, "calibrating": session.calibrating}
 
 
 def _command(session, name: str, value):
@@ -156,21 +156,19 @@ class DriveProcess:
 
     def _opened(self) -> dict:
         """Wait for the child's first message -> its description; its error (or its death) raises."""
-        while not self._conn.poll(OPEN_POLL_S):
-            if not self._proc.is_alive():
-                self._proc.join()
-                raise ImavatarError(f"--drive: the driver process ended while opening (exit code {self._proc.exitcode})")
+        while not self._conn.poll(OPEN_POLL_S) and self._proc.is_alive():
+            pass
         try:
             kind, info = self._conn.recv()
-        except (EOFError, OSError):
-            self._proc.join(JOIN_TIMEOUT_S)
-            raise ImavatarError(f"--drive: the driver process ended while opening (exit code {self._proc.exitcode})")
-        if kind == "error":
-            self._proc.join(JOIN_TIMEOUT_S)
-            self._conn.close()
-            self._closed = True
-            raise ImavatarError(info)
-        return info
+        except (EOFError, OSError):  # it died without a word
+            kind, info = "ended", None
+        if kind == "opened":
+            return info
+        self._proc.join(JOIN_TIMEOUT_S)
+        self._conn.close()
+        self._closed = True
+        raise ImavatarError(info if kind == "error" else
+                            f"--drive: the driver process ended while opening (exit code {self._proc.exitcode})")
 
     # ------------------------------------------------------------------ the receiver thread
     def start(self) -> "DriveProcess":
@@ -195,11 +193,12 @@ class DriveProcess:
                 break
             if message[1] is not None:
                 self.slot.put(message[1])
-            wake = self.on_result
-            if wake is not None:
-                wake()
+            self._wake()
         self.ended = True
         self.slot.close()
+        self._wake()
+
+    def _wake(self) -> None:
         wake = self.on_result
         if wake is not None:
             wake()
