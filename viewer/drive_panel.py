@@ -174,11 +174,12 @@ def draw_drive_section(app) -> None:
     from imgui_bundle import ImVec2, imgui
 
     from .widgets import remember as _remember
+    from .widgets import steady_text
 
     link = getattr(app, "drive", None)
     if link is None or not imgui.collapsing_header("Drive", imgui.TreeNodeFlags_.default_open):
         return
-    imgui.text_wrapped(f"{link.session.frames.name}: {link.state_text()}")
+    steady_text(f"{link.session.frames.name}: {link.state_text()}", 2)
     tex = link.texture_ref(app.renderer.ctx)
     if tex is not None:
         texture, (w, h) = tex
@@ -211,6 +212,5 @@ def draw_drive_section(app) -> None:
     imgui.text(link.timing_text())
     if app.overrides and imgui.button("follow the driver"):
         app.overrides = {}
-    if link.message:
-        imgui.text_wrapped(link.message)
+    steady_text(link.message, 2)
 

@@ -7,6 +7,7 @@ from .drive_panel import draw_drive_section
 from .params import EXPR_NAMES
 from .gpu_renderer import IMPLICIT_CHANNELS, VIEWS
 from .widgets import remember as _remember
+from .widgets import steady_text
 
 PANEL_WIDTH = 380  # the panel is a fixed column on the left; the view fills the rest of the window
 SLIDER_WIDTH = 170.0
@@ -82,8 +83,7 @@ def _output_row(app) -> None:
     imgui.same_line()
     imgui.set_next_item_width(60)
     _, app.mesh_format = imgui.combo("##meshfmt", app.mesh_format, ["ply", "obj", "glb"])
-    if app.message:
-        imgui.text_wrapped(app.message)
+    steady_text(app.message, 2)
 
 
 def draw_panel(app) -> None:
@@ -116,7 +116,7 @@ def _view_section(app) -> None:
         changed, i = imgui.combo("implicit shows", IMPLICIT_CHANNELS.index(app.implicit_channel), list(IMPLICIT_CHANNELS))
         if changed:
             app.implicit_channel = IMPLICIT_CHANNELS[i]
-        imgui.text_wrapped(f"implicit: {app.implicit_text()}")
+        steady_text(f"implicit: {app.implicit_text()}", 4)
     if app.view != "implicit" and app.source.mesh_label:
         imgui.text_wrapped(f"mesh: {app.source.mesh_label}")
     _output_row(app)
@@ -171,5 +171,7 @@ def _sequence_section(app) -> None:
 
 
 def _remember_window(app) -> None:
+    io = imgui.get_io()
+    app.pointer = {"pos": [io.mouse_pos.x, io.mouse_pos.y], "down": imgui.is_mouse_down(0), "hovered": None, "active": None}
     pos, size = imgui.get_window_pos(), imgui.get_window_size()
     app.rects["panel"] = [pos.x, pos.y, pos.x + size.x, pos.y + size.y]

@@ -55,6 +55,7 @@ class ViewerApp:
         self.frame_ms = 0.0
         self.show_all_expr = False
         self.rects: dict[str, list[float]] = {}
+        self.pointer: dict = {}  # this frame's pointer as imgui saw it: pos, down, hovered/active widget
         self.fps = 0.0
         self.message = ""
         self.recorder = None
@@ -205,7 +206,7 @@ class ViewerApp:
         return {
             "frame": frame, "fps": self.fps, "frame_ms": self.frame_ms, "view": self.view,
             "window_size": list(self.window_size), "view_size": list(self.view_size),
-            "values": self.state.values(), "rects": self.rects, "view_crc32": zlib.crc32(pixels.tobytes()),
+            "values": self.state.values(), "rects": self.rects, "pointer": self.pointer, "view_crc32": zlib.crc32(pixels.tobytes()),
             "camera": [self.camera.yaw, self.camera.pitch, self.camera.distance],
             "implicit": self.implicit_text(), "mesh": self.mesh_text(), "last_screenshot": self.last_screenshot,
             "last_export": self.last_export, "playing": bool(self.player and self.player.playing),

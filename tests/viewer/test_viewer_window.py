@@ -53,7 +53,7 @@ def _status(path: Path, until, timeout: float = 60.0) -> dict:
             pass
         time.sleep(0.1)
     last = json.loads(path.read_text()) if path.exists() else {}
-    last = {k: last.get(k) for k in ("frame", "fps", "implicit", "last_screenshot", "view_crc32")}
+    last = {k: last.get(k) for k in ("frame", "fps", "implicit", "last_screenshot", "view_crc32", "pointer")}
     raise AssertionError(f"viewer status never satisfied the condition; last: {last}")
 
 
@@ -62,6 +62,26 @@ def _frames_pass(path: Path, n: int = 10) -> None:
     fixed sleep can fall within one frame, and a press and release in the same frame is no click."""
     start = json.loads(path.read_text())["frame"]
     _status(path, lambda d: d["frame"] >= start + n, timeout=30.0)
+
+
+def _hovered(path: Path, name: str) -> dict:
+    """Wait until imgui itself reports the pointer over widget `name` (the status's pointer)."""
+    return _status(path, lambda d: d["pointer"].get("hovered") == name, timeout=30.0)
+
+
+def _click(env, wid: str, path: Path, name: str) -> None:
+    """A person's click on widget `name`, in step with what the viewer sees rather than with the clock: point at
+    it (its rectangle as last drawn), wait until imgui reports it hovered, press, wait until it is active, release.
+    On a loaded machine a fixed sleep can put the press before the pointer's move or the release in the press's
+    own frame; waiting on the viewer's own report cannot."""
+    x0, y0, x1, y1 = json.loads(path.read_text())["rects"][name]
+    _xdo(env, "mousemove", "--window", wid, int((x0 + x1) / 2), int((y0 + y1) / 2))
+    _hovered(path, name)
+    _xdo(env, "mousedown", "1")
+    try:
+        _status(path, lambda d: d["pointer"].get("active") == name, timeout=30.0)
+    finally:
+        _xdo(env, "mouseup", "1")
 
 
 def _screen(env) -> np.ndarray:
@@ -89,12 +109,13 @@ def test_window_slider_screenshot_and_headless_parity(display, tmp_path, spec_fi
         x0, y0, x1, y1 = first["rects"]["expr0"]
         y = (y0 + y1) / 2
         _xdo(env, "mousemove", "--window", wid, int(x0 + 60), int(y))
-        time.sleep(0.3)
+        _hovered(status, "expr0")
         _xdo(env, "mousedown", "1")
+        _status(status, lambda d: d["pointer"].get("active") == "expr0")
         for x in (x0 + 90, x0 + 120, x0 + 150):  # a drag across frames
-            time.sleep(0.15)
+            _frames_pass(status, 2)
             _xdo(env, "mousemove", "--window", wid, int(x), int(y))
-        time.sleep(0.3)
+        _frames_pass(status, 2)
         _xdo(env, "mouseup", "1")
         moved = _status(status, lambda d: d["values"]["expr0"] > 1.0 and d["implicit"].startswith("ready")
                         and d["frame"] > first["frame"])
@@ -105,20 +126,8 @@ def test_window_slider_screenshot_and_headless_parity(display, tmp_path, spec_fi
         assert changed.sum() > 100  # the framebuffer on screen changed
 
         # screenshot button -> PNG of the view, equal to what the window shows
-        sx0, sy0, sx1, sy1 = moved["rects"]["screenshot"]
-        shot_status = None
-        for _ in range(5):  # clicks get lost on a loaded machine (once in CI, ~8 fps); a user clicks again
-            _xdo(env, "mousemove", "--window", wid, int((sx0 + sx1) / 2), int((sy0 + sy1) / 2))
-            _frames_pass(status)  # the button is hovered before it is pressed
-            _xdo(env, "mousedown", "1")  # a human-speed click: press and release in different frames
-            _frames_pass(status)
-            _xdo(env, "mouseup", "1")
-            try:
-                shot_status = _status(status, lambda d: d["last_screenshot"] is not None, timeout=20.0)
-                break
-            except AssertionError:
-                continue
-        assert shot_status is not None, "the screenshot button did not answer five clicks"
+        _click(env, wid, status, "screenshot")
+        shot_status = _status(status, lambda d: d["last_screenshot"] is not None)
         shot = np.asarray(Image.open(shot_status["last_screenshot"]).convert("RGB"))
         assert shot.shape == (H, moved["view_size"][0], 3)
         np.testing.assert_array_equal(_screen(env)[:H, PANEL_WIDTH:W], shot)
@@ -133,5 +142,6 @@ def test_window_slider_screenshot_and_headless_parity(display, tmp_path, spec_fi
     finally:
         proc.send_signal(signal.SIGTERM)
         out, _ = proc.communicate(timeout=20)
+        print(out.decode(errors="replace")[-3000:])  # pytest shows it when the test fails
     assert proc.returncode == 0, out.decode(errors="replace")[-2000:]
     assert json.loads(status.read_text())["closed"]
