@@ -22,9 +22,12 @@ avatar: setup
 	@test -n "$(VIDEO)" || { echo "usage: make avatar VIDEO=me.mp4 [AVATAR_ARGS='--minutes 30 --out runs/me']" >&2; exit 2; }
 	$(PY) -m imavatar avatar "$(VIDEO)" $(AVATAR_ARGS)
 
-# pytest exits 5 when it collects no test: that fails the target, as it should
+# pytest exits 5 when it collects no test: that fails the target, as it should. One worker per core
+# (pytest-xdist; each keeps torch to one thread, tests/conftest.py): 520 s against 870 s in one process on
+# two cores. TEST_WORKERS=0 runs them in this process.
+TEST_WORKERS ?= auto
 test: .venv/.test-installed
-	$(PY) -m pytest $(PYTEST_ARGS)
+	$(PY) -m pytest -n $(TEST_WORKERS) --maxprocesses 4 $(PYTEST_ARGS)
 
 bench: setup
 	$(PY) benchmarks/bench_tracer.py

@@ -3,8 +3,9 @@ import os
 
 import pytest
 
-# keep tests from fighting over the two cores, and make timings reproducible
-os.environ.setdefault("OMP_NUM_THREADS", "2")
+# keep tests from fighting over the two cores, and make timings reproducible: under pytest-xdist each of
+# the two workers takes one core
+os.environ.setdefault("OMP_NUM_THREADS", "1" if "PYTEST_XDIST_WORKER" in os.environ else "2")
 
 
 @pytest.fixture(scope="session")

@@ -15,7 +15,7 @@ the template (models/semantic_priors.py).
 from __future__ import annotations
 
 import numpy as np
-from scipy.ndimage import maximum_filter
+from scipy.ndimage import maximum_filter, minimum_filter
 
 from ..errors import ImavatarError
 
@@ -114,3 +114,17 @@ def beyond_band(classes: np.ndarray, radius: int) -> np.ndarray:
     if radius < 1 or not beyond.any():
         return np.zeros(classes.shape, dtype=bool)
     return maximum_filter(beyond, size=2 * int(radius) + 1, mode="constant") & (classes == BACKGROUND)
+
+
+def mask_concavities(mask: np.ndarray, radius: int) -> np.ndarray:
+    """Background pixels [H, W] bool that the person's mask's closing by a (2 radius + 1)-square fills: the
+    concave gaps of the silhouette narrower than about 2 radius, such as between hair and shoulders, and holes.
+    mask: [H, W] bool. Beyond the image's edge counts as foreground in the erosion, so a body the frame cuts is
+    not opened up at the border. Where the surface shows in these gaps, --mask-gap weighs it like hair."""
+    mask = np.asarray(mask, dtype=bool)
+    if radius < 1 or not mask.any():
+        return np.zeros(mask.shape, dtype=bool)
+    size = 2 * int(radius) + 1
+    closed = minimum_filter(maximum_filter(mask, size=size, mode="constant", cval=False), size=size,
+                            mode="constant", cval=True)
+    return closed & ~mask

@@ -78,6 +78,11 @@ class TrainConfig:
     clothing. At 0.03 (12 and 10 minutes): builtin:1's IoU 0.949 against 0.934, but its whole-mask PSNR 19.1
     against 21.2 dB, and the astronaut's IoU 0.941 against 0.947: the silhouette comes in, so more of the person's
     pixels are missed (docs/design-notes.md 18) (0 = off)"""
+    mask_gap: float = 0.0
+    """with semantic maps: where background rays in the person's concavities hit the surface (pixels that a
+    closing of the mask by this share of the image's size fills: the gaps between hair and shoulders, holes),
+    the mask term weighs them --mask-weight-beyond, as it weighs the misses on hair and clothing; the outline
+    elsewhere keeps the biased balance that lets hair grow (docs/design-notes.md 20) (0 = off)"""
     mask_alpha: float = 50.0
     """occupancy = sigmoid(-alpha * sdf) in the mask loss. Its softness holds back what grows beyond the template:
     at 200 the astronaut's whole-mask PSNR was 27.2 against 23.4 dB but its IoU 0.909 against 0.947, builtin:1's
@@ -292,6 +297,9 @@ class TrainConfig:
                                 f"{self.hair_clearance_weight} and {self.hair_clearance}")
         if self.grad_clip < 0:
             raise ImavatarError(f"--grad-clip must be >= 0 (0 = off), got {self.grad_clip}")
+        if not (0 <= self.mask_beyond_band < 0.5 and 0 <= self.mask_gap < 0.5):
+            raise ImavatarError(f"--mask-beyond-band and --mask-gap are shares of the image's size in [0, 0.5), got "
+                                f"{self.mask_beyond_band} and {self.mask_gap}")
         if not 0 <= self.error_sampling < 1:
             raise ImavatarError(f"--error-sampling must be in [0, 1) (a share of the rays), got {self.error_sampling}")
         if not (0 <= self.edge_rays and self.error_sampling + self.edge_rays < 1 and 0 < self.edge_radius < 0.5):

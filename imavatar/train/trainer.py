@@ -170,9 +170,11 @@ class Trainer:
 
     @property
     def _weighs_band(self) -> bool:
-        """whether background rays beside hair and clothing take it too (--mask-beyond-band)"""
+        """whether background rays beside hair and clothing, or in the mask's concavities, take it too
+        (--mask-beyond-band, --mask-gap)"""
         cfg = self.cfg
-        return cfg.semantic_priors and cfg.mask_beyond_band > 0 and self._weighs_beyond and self.has_semantics
+        return (cfg.semantic_priors and (cfg.mask_beyond_band > 0 or cfg.mask_gap > 0) and self._weighs_beyond
+                and self.has_semantics)
 
     @property
     def has_semantics(self) -> bool:
@@ -271,6 +273,8 @@ class Trainer:
                          max(1, round(self.cfg.edge_radius * max(H, W))))
         if self._weighs_band and "semantic" in item:
             band = sem.beyond_band(item["semantic"].numpy(), round(self.cfg.mask_beyond_band * max(H, W)))
+            if self.cfg.mask_gap > 0:
+                band |= sem.mask_concavities(item["mask"].numpy(), round(self.cfg.mask_gap * max(H, W)))
             rb.extras["beyond_band"] = torch.from_numpy(band.reshape(-1))[rb.pixel_index]
         rb = _slice_rays(rb, self.dist.shard(self.cfg.rays))
         dev = self.device
@@ -319,7 +323,8 @@ class Trainer:
                         band: torch.Tensor | None = None) -> tuple[dict, torch.Tensor]:
         """Eq. 11-14 (+ the authors' FLAME distance, eikonal and volume skinning-weight terms) -> terms, total.
         semantic: [N] classes of the rays' pixels (data/semantics.py) or None: the priors act by class;
-        band: [N] bool, background rays that border hair or clothing (data/semantics.py beyond_band) or None."""
+        band: [N] bool, background rays that border hair or clothing or lie in the mask's concavities
+        (data/semantics.py beyond_band, mask_concavities) or None."""
         cfg, dev = self.cfg, self.device
         hit = out.hit[0]
         inside = hit & gt_mask

@@ -93,3 +93,37 @@ def test_beyond_band_is_the_background_within_the_radius_of_hair_or_clothing():
         np.testing.assert_array_equal(band, expect)
         assert band.any() == (radius > 0)
     assert not sem.beyond_band(np.full((4, 4), sem.SKIN), 2).any()  # skin alone borders nothing beyond
+
+
+def _closing_reference(mask: np.ndarray, radius: int) -> np.ndarray:
+    """Slow closing: dilate, then erode with everything beyond the image counted as foreground."""
+    H, W = mask.shape
+    grown = np.zeros_like(mask)
+    for y in range(H):
+        for x in range(W):
+            grown[y, x] = mask[max(y - radius, 0):y + radius + 1, max(x - radius, 0):x + radius + 1].any()
+    closed = np.zeros_like(mask)
+    for y in range(H):
+        for x in range(W):
+            inside = [grown[j, i] for j in range(y - radius, y + radius + 1) for i in range(x - radius, x + radius + 1)
+                      if 0 <= j < H and 0 <= i < W]
+            closed[y, x] = all(inside)
+    return closed
+
+
+def test_mask_concavities_are_what_the_closing_fills():
+    rng = np.random.default_rng(1)
+    for radius in (1, 2, 4):
+        mask = rng.random((19, 23)) < 0.55
+        mask[:, :5] = False  # some plain background beside it
+        gap = sem.mask_concavities(mask, radius)
+        np.testing.assert_array_equal(gap, _closing_reference(mask, radius) & ~mask)
+    # the gap between two shoulders of hair over a torso the frame's bottom edge cuts: filled up to their tops
+    person = np.zeros((20, 20), dtype=bool)
+    person[5:15, 3:7] = person[5:15, 10:14] = person[12:, 3:14] = True
+    gap = sem.mask_concavities(person, 2)
+    expect = np.zeros_like(gap)
+    expect[5:12, 7:10] = True
+    np.testing.assert_array_equal(gap, expect)  # nothing opened at the image's edge, nothing outside the U
+    assert not sem.mask_concavities(person, 1).any()  # a 3 px gap stays open at radius 1 (a 3 px square)
+    assert not sem.mask_concavities(person, 0).any() and not sem.mask_concavities(np.zeros((4, 4), bool), 3).any()

@@ -2,6 +2,7 @@
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 import torch
 import trimesh
@@ -258,6 +259,22 @@ def test_background_rays_beside_hair_take_the_beyond_weight(tiny_dataset, tmp_pa
     assert near["total"] - far["total"] == pytest.approx((10.0 - 2.0) * surface, rel=1e-4)
     off = Trainer(tiny_dataset, tmp_path / "off", tiny_config(mask_beyond_band=0.0), progress=False)
     assert "beyond_band" not in off._batch(torch.Generator().manual_seed(3))[0].extras
+
+
+def test_mask_gap_marks_the_background_rays_in_the_masks_concavities(tiny_dataset, tmp_path):
+    from imavatar.data import semantics as sem
+
+    trainer = Trainer(tiny_dataset, tmp_path / "gap", tiny_config(mask_gap=0.2), progress=False)
+    generator = torch.Generator().manual_seed(5)
+    idx = int(torch.randint(len(trainer.dataset), (1,), generator=torch.Generator().manual_seed(5)))
+    rb = trainer._batch(generator)[0]
+    item = trainer.dataset[idx]
+    H, W = item["mask"].shape
+    expect = sem.mask_concavities(item["mask"].numpy(), round(0.2 * max(H, W))).reshape(-1)[rb.pixel_index.numpy()]
+    assert expect.any()  # the head over its shoulders has gaps at this radius
+    np.testing.assert_array_equal(rb.extras["beyond_band"].numpy(), expect)
+    with pytest.raises(ImavatarError, match="--mask-gap"):
+        tiny_config(mask_gap=0.6).validate()
 
 
 def test_the_mask_alpha_sharpens_at_its_milestones(tiny_dataset, tmp_path):
