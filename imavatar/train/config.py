@@ -78,6 +78,10 @@ class TrainConfig:
     clothing. At 0.03 (12 and 10 minutes): builtin:1's IoU 0.949 against 0.934, but its whole-mask PSNR 19.1
     against 21.2 dB, and the astronaut's IoU 0.941 against 0.947: the silhouette comes in, so more of the person's
     pixels are missed (docs/design-notes.md 18) (0 = off)"""
+    mask_false_hits: str = choice("surface", ("surface", "behind"))
+    """the mask term's point on rays that hit the surface where the mask says background: 'surface' the hit
+    itself, whose surface constraints hold its sdf at 0 (no gradient: nothing pushes a false surface back),
+    'behind' IDR's minimum-sdf point behind the hit, inside the surface (render/false_hits.py)"""
     mask_gap: float = 0.0
     """with semantic maps: where background rays in the person's concavities hit the surface (pixels that a
     closing of the mask by this share of the image's size fills: the gaps between hair and shoulders, holes),

@@ -28,6 +28,7 @@ from ..fields.presets import FieldsConfig, preset
 from ..morphable.flame import load_flame
 from ..morphable.spec import HeadSpec
 from ..morphable.subject import DEFAULT_SUBJECT, resolve_subject
+from ..render.false_hits import behind_hit_sdf
 from ..render.rays import Rays
 from ..models import losses as L
 from .checkpoint import keep_periodic_copy, load_checkpoint, save_checkpoint
@@ -401,13 +402,27 @@ class Trainer:
                 total = total + cfg.volume_w_weight * terms["volume_w"] * point_share
         return terms, total
 
+    def _false_hits(self, out, rays, cond, rb):
+        """--mask-false-hits behind: the hits where the mask says background take the mask term's point inside
+        the surface behind them (render/false_hits.py); the surface terms keep the hit itself."""
+        if self.cfg.mask_false_hits != "behind" or getattr(self.avatar, "training_losses", None) is not None:
+            return out
+        rows = (out.hit[0] & ~rb.mask.to(self.device)).nonzero()[:, 0]
+        if rows.numel() == 0:
+            return out
+        tc = self.renderer.config
+        new = behind_hit_sdf(self.avatar, cond, rays, out.depth.reshape(-1), out.x_c.reshape(-1, 3),
+                             out.x_d.reshape(-1, 3), rows, tc.local_window, tc.local_samples)
+        sdf = out.sdf.reshape(-1).index_put((rows,), new.to(out.sdf.dtype)).reshape(out.sdf.shape)
+        return replace(out, sdf=sdf)
+
     def train_step(self) -> dict:
         generator = torch.Generator().manual_seed(self.cfg.seed * 1_000_003 + self.step)
         for group in self.optimizer.param_groups:
             group["lr"] = self.learning_rate() * group.get("lr_factor", 1.0)
         self._set_geometry_progress()
         rb, cond, rays = self._batch(generator)
-        out = self.renderer(rays, cond)
+        out = self._false_hits(self.renderer(rays, cond), rays, cond, rb)
         # ranks see different rays: refresh the coarse mesh early only together
         self.renderer.mesh_stale = not self.dist.all_true(not self.renderer.mesh_stale)
         terms = self.losses(rb, out, generator, cond)

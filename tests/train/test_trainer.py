@@ -305,3 +305,18 @@ def test_edge_rays_come_from_the_frames_silhouette_edge(tiny_dataset, tmp_path):
     assert len(rb) == 192 and set(rb.pixel_index[-edge:].tolist()) <= band
     with pytest.raises(ImavatarError, match="--edge-rays"):
         tiny_config(edge_rays=0.6, error_sampling=0.5).validate()
+
+
+def test_false_hits_take_the_point_behind_them(tiny_dataset, tmp_path):
+    trainer = Trainer(tiny_dataset, tmp_path / "behind", tiny_config(mask_false_hits="behind"), progress=False)
+    rb, cond, rays = trainer._batch(torch.Generator().manual_seed(2))
+    out = trainer.renderer(rays, cond)
+    rb.mask = torch.zeros_like(rb.mask)  # every hit is false: the mask says background everywhere
+    hit = out.hit[0]
+    assert hit.sum() > 20
+    moved = trainer._false_hits(out, rays, cond, rb)
+    assert (moved.sdf[0][hit] < -1e-3).float().mean() > 0.9  # inside the surface, behind the hits
+    torch.testing.assert_close(moved.sdf[0][~hit], out.sdf[0][~hit])  # misses keep their minimum
+    assert moved.sdf.requires_grad and moved.x_c is out.x_c  # the surface terms keep the hits themselves
+    trainer.cfg.mask_false_hits = "surface"
+    assert trainer._false_hits(out, rays, cond, rb) is out
