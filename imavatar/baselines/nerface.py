@@ -52,6 +52,7 @@ SPHERE_SLOPE = 20.0
 head-on has gathered an opacity of about 0.5 (optical depth (DENSITY_LEVEL^2 / 2 + pi^2 / 6) /
 SPHERE_SLOPE) when it reaches the level set, so the initial surface and silhouette agree, and the
 density outside stays soft enough to grow (a neck 0.3 units beyond the sphere still gets gradients)"""
+MASK_NORM = 50.0  # the mask term is sum / (MASK_NORM N), the surface methods' normaliser at IDR's alpha
 LATENT_WEIGHT = 0.01  # L2 prior on the per-frame codes (keeps the zero code of new frames typical)
 BACKGROUND = (1.0, 1.0, 1.0)  # the datasets composite their images on white (FrameDataset)
 
@@ -220,13 +221,13 @@ class NerfaceAvatar(HeadDriven):
     def training_losses(self, out, gt_rgb: Tensor, gt_mask: Tensor, cfg) -> dict:
         """The objective of one frame's rays (out: RayOutputs with B = 1; gt_rgb [N, 3], gt_mask [N] bool):
         rgb = MSE of the composited colour on every ray (NerFACE); mask = cross-entropy of the opacity
-        against the GT mask, normalised like the surface methods' mask term (sum / (alpha N));
+        against the GT mask, normalised as the surface methods' mask term was at IDR's alpha (sum / (50 N));
         latent = squared norm of the frame's code. -> terms and their weighted 'total'."""
         rgb, opacity = out.rgb[0], out.fields["opacity"][0]
         n = rgb.shape[0]
         terms = {"rgb": ((rgb - gt_rgb) ** 2).mean()}
         p = opacity.clamp(1e-4, 1 - 1e-4)
-        terms["mask"] = Fn.binary_cross_entropy(p, gt_mask.to(p.dtype), reduction="sum") / (cfg.mask_alpha * n)
+        terms["mask"] = Fn.binary_cross_entropy(p, gt_mask.to(p.dtype), reduction="sum") / (MASK_NORM * n)
         latent = out.fields.get("latent")
         terms["latent"] = (latent[0] ** 2).sum(-1).mean() if latent is not None else rgb.sum() * 0.0
         terms["total"] = terms["rgb"] + cfg.mask_weight * terms["mask"] + LATENT_WEIGHT * terms["latent"]

@@ -19,7 +19,8 @@ LEGACY = {"init": "sphere", "flame_distance_weight": 0.0, "lr_warmup": 0, "defor
           "template_sdf_parts": False, "template_sdf_gradient": "cell",
           "template_sdf_face": 0.0, "eikonal_region": "cube", "sdf_residual_on_parts": True,
           "semantic_priors": False, "hair_clearance_weight": 0.0, "fit_bounds": False,
-          "rigid_w_weight": 0.0, "mask_weight_beyond": None, "error_sampling": 0.0, "rigid_w_loss": "l2"}
+          "rigid_w_weight": 0.0, "mask_weight_beyond": None, "error_sampling": 0.0, "rigid_w_loss": "l2",
+          "mask_false_hits": "surface", "mask_alpha": 50.0}
 DEFORMATION_INITS = ("prior", "distill")
 EIKONAL_REGIONS = ("template", "cube")
 GEOMETRY_INITS = ("prior", "fit")
@@ -78,19 +79,24 @@ class TrainConfig:
     clothing. At 0.03 (12 and 10 minutes): builtin:1's IoU 0.949 against 0.934, but its whole-mask PSNR 19.1
     against 21.2 dB, and the astronaut's IoU 0.941 against 0.947: the silhouette comes in, so more of the person's
     pixels are missed (docs/design-notes.md 18) (0 = off)"""
-    mask_false_hits: str = choice("surface", ("surface", "behind"))
-    """the mask term's point on rays that hit the surface where the mask says background: 'surface' the hit
-    itself, whose surface constraints hold its sdf at 0 (no gradient: nothing pushes a false surface back),
-    'behind' IDR's minimum-sdf point behind the hit, inside the surface (render/false_hits.py)"""
+    mask_false_hits: str = choice("behind", ("behind", "surface"))
+    """the mask term's point on rays that hit the surface where the mask says background: 'behind' (Eq. 12 as the
+    paper states it: a non-surface ray's minimum-sdf point, held by w(x_c) = x_d*) the minimum-sdf point behind the
+    hit, inside the surface (render/false_hits.py); 'surface' the hit itself, as before: its surface constraints
+    hold its sdf at 0, so the term gave a false surface no gradient and nothing pushed it back. With alpha 200
+    (12 and 10 minutes): builtin:1's IoU 0.958 against 0.931, whole mask 21.3 against 20.6 dB; the astronaut's
+    whole mask 26.6 against 23.4 dB at IoU 0.947 (docs/design-notes.md 20)"""
     mask_gap: float = 0.0
     """with semantic maps: where background rays in the person's concavities hit the surface (pixels that a
     closing of the mask by this share of the image's size fills: the gaps between hair and shoulders, holes),
     the mask term weighs them --mask-weight-beyond, as it weighs the misses on hair and clothing; the outline
     elsewhere keeps the biased balance that lets hair grow (docs/design-notes.md 20) (0 = off)"""
-    mask_alpha: float = 50.0
-    """occupancy = sigmoid(-alpha * sdf) in the mask loss. Its softness holds back what grows beyond the template:
-    at 200 the astronaut's whole-mask PSNR was 27.2 against 23.4 dB but its IoU 0.909 against 0.947, builtin:1's
-    21.5 dB and 0.898 against 21.2 and 0.934 (docs/design-notes.md 18)"""
+    mask_alpha: float = 200.0
+    """occupancy = sigmoid(-alpha * sdf) in the mask loss (IDR's 50 is soft over about +-2.5 px at 128 px). With
+    false hits pushed back (--mask-false-hits behind) a sharp occupancy places the edge where the mask has it; at 50
+    the soft push of the background beside the surface pulled the hair's edge a pixel in (builtin:1's whole mask
+    18.1 against 21.3 dB at 200). Before that fix, 200 let the surface grow past the person (IoU 0.898 against 0.934
+    at 50; docs/design-notes.md 18, 20)"""
     mask_alpha_factor: float = 1.0
     """the mask term's alpha is multiplied by this every --mask-alpha-every steps (IDR's schedule: x2 at milestones),
     so the silhouette is placed while the occupancy is soft and sharpened after (1 = alpha fixed). At 2 every 250
