@@ -2,10 +2,10 @@
 
 A hit's canonical point carries the gradient of its surface constraints (Eq. 8-9): sdf(x_c) = 0 and
 w(x_c) on the ray hold for every parameter value, so d sdf(x_c) / d params = 0 and the mask term,
-evaluated there, cannot push a false surface back (measured on a trained volume avatar: gradient norm
-1e-9 for its false hits, 0.13 for the same rays at the point below). IDR, which IMAvatar's mask loss follows, gives these rays
-the minimum-sdf point over the ray behind the hit instead: a point inside the surface whose sdf the
-mask term raises. Here: `samples` points over a window of `window` behind the hit, correspondences
+evaluated there, cannot push a false surface back (measured on a trained volume avatar: gradient
+norm 1e-9 for its false hits, 0.13 for the same rays at the point below). IDR, which IMAvatar's mask
+loss follows, gives these rays the minimum-sdf point over the ray behind the hit instead: a point
+inside the surface whose sdf the mask term raises. Here: `samples` points over a window of `window` behind the hit, correspondences
 seeded at the hit's canonical point, and the minimum's point carries the non-surface gradient of
 misses (w(x_c) = x_d* held, Eq. 10).
 
