@@ -282,7 +282,6 @@ class Trainer:
         pose, world_mat, latent = self.codes.apply(torch.tensor([idx], device=dev), item["pose"][None].to(dev),
                                                    item["world_mat"][None].to(dev))
         cond = self.avatar.condition(item["expression"][None].to(dev), pose, latent)
-        H, W = item["mask"].shape
         rays = Rays.from_pixels(rb.uv[None].to(dev), world_mat, item["K"][None].to(dev), (H, W))
         return rb, cond, rays
 
@@ -405,7 +404,7 @@ class Trainer:
     def _false_hits(self, out, rays, cond, rb):
         """--mask-false-hits behind: the hits where the mask says background take the mask term's point inside
         the surface behind them (render/false_hits.py); the surface terms keep the hit itself."""
-        if self.cfg.mask_false_hits != "behind" or getattr(self.avatar, "training_losses", None) is not None:
+        if self.cfg.mask_false_hits != "behind" or not self.surface_method:
             return out
         rows = (out.hit[0] & ~rb.mask.to(self.device)).nonzero()[:, 0]
         if rows.numel() == 0:
