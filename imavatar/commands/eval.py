@@ -29,8 +29,10 @@ def add_arguments(parser) -> None:
     parser.add_argument("--max-frames", type=int, help="evaluate at most this many frames (evenly spaced)")
     parser.add_argument("--images", help="also write pred | normals | GT PNGs into this folder")
     parser.add_argument("--ceiling", action="store_true",
-                        help="synthetic data (--detail full): also score the avatar with the subject's own surface "
-                             "baked on its grids, what a perfectly learned geometry would reach (template sdf starts)")
+                        help="synthetic data (--detail full or volume): also score the avatar with the subject's own "
+                             "surface (a volume subject's hair and torso too) baked on grids like its own, what a "
+                             "perfectly learned geometry would reach under its learned deformation (template sdf "
+                             "starts)")
     parser.add_argument("--ceiling-layers", action="store_true",
                         help="with --ceiling: also the ceiling of each of the subject's layers alone (identity; "
                              "relief and hair; none: the base head), what learning each would be worth")
@@ -159,11 +161,16 @@ def run(args) -> int:
         return report(args, evaluate_head(args))
 
     trained = load_trained_avatar(args.checkpoint, trust=args.trust_checkpoint, device=resolve_device(args.device))
-    subject = detailed_subject(open_split(args.data, args.split))
-    if args.ceiling and subject is None:
-        raise ImavatarError(f"{args.data}: --ceiling needs a synthetic dataset rendered with --detail full "
+    split = open_split(args.data, args.split)
+    subject = detailed_subject(split)
+    surface = detailed_subject(split, ("full", "volume")) if args.ceiling else None
+    if args.ceiling and surface is None:
+        raise ImavatarError(f"{args.data}: --ceiling needs a synthetic dataset rendered with --detail full or volume "
                             f"(its {args.split} split records no detailed subject)")
-    ceiling = with_subject_surface(trained, subject) if args.ceiling else None  # refuses before the evaluation
+    if args.ceiling_layers and subject is None:
+        raise ImavatarError(f"{args.data}: --ceiling-layers needs --detail full data (a volume subject's hair and "
+                            f"torso are not layers of its head)")
+    ceiling = with_subject_surface(trained, surface) if args.ceiling else None  # refuses before the evaluation
     res = args.res or int(trained.config["resolution"])
 
     def scores(avatar, image_dir=None) -> dict:
@@ -171,7 +178,8 @@ def run(args) -> int:
                         image_dir=image_dir, progress=not args.quiet)
 
     def headline(m: dict) -> dict:
-        return {"face_psnr": m["face"]["psnr"], "face_ssim": m["face"]["ssim"], "normal_error_deg": m["normal_error_deg"]}
+        return {"face_psnr": m["face"]["psnr"], "face_ssim": m["face"]["ssim"], "normal_error_deg": m["normal_error_deg"],
+                "silhouette_iou": m["silhouette_iou"], "mask_psnr": m["mask"]["psnr"], "chamfer": m["chamfer"]}
 
     metrics = scores(trained, args.images)
     if subject is not None:
@@ -227,7 +235,9 @@ def report(args, metrics: dict) -> int:
     if metrics.get("ceiling"):
         c = metrics["ceiling"]
         print(f"ceiling (the subject's surface on the avatar's grids): face PSNR {format_value(c['face_psnr'])} dB, "
-              f"normal error {format_value(c['normal_error_deg'])} deg")
+              f"normal error {format_value(c['normal_error_deg'])} deg, silhouette IoU "
+              f"{format_value(c.get('silhouette_iou'))}, mask PSNR {format_value(c.get('mask_psnr'))} dB, chamfer "
+              f"{format_value(c.get('chamfer'))}")
     for name, c in (metrics.get("ceiling_layers") or {}).items():
         which = "none of the subject's layers (its base head)" if name == "none" else f"the subject's {name} only"
         print(f"ceiling with {which}: face PSNR {format_value(c['face_psnr'])} dB, "

@@ -20,22 +20,26 @@ from ..mesh_utils import vertex_normals
 from ..morphable.head import FLAME_SCALE
 
 
-def detailed_subject(split: Split):
-    """The detailed subject a synthetic split was rendered from (morphable/detail.py's DetailedHead), or
-    None when the split records none (real data, `--detail none`, a head that cannot be rebuilt here)."""
+def detailed_subject(split: Split, levels: tuple = ("full",)):
+    """The detailed subject a synthetic split was rendered from (morphable/detail.py's DetailedHead for
+    `--detail full`; with "volume" in levels also morphable/volume.py's VolumeSubject, hair and torso
+    included), or None when the split records none of those (real data, `--detail none`, a head that
+    cannot be rebuilt here)."""
     from ..errors import ImavatarError
     from ..morphable.detail import DetailedHead
+    from ..morphable.volume import VolumeSubject
     from ..train.trainer import training_subject
 
     meta = split.sequences[0].extra.get("synthetic")
     detail = meta.get("detail") if isinstance(meta, dict) else None
-    if not isinstance(detail, dict) or detail.get("level") != "full" or "seed" not in detail:
+    if not isinstance(detail, dict) or detail.get("level") not in levels or "seed" not in detail:
         return None
     try:  # the head the dataset records, resolved as training resolves it
         spec, _ = training_subject(split, None, None)
     except ImavatarError:
         return None
-    return DetailedHead(spec, seed=int(detail["seed"])).float()
+    kind = VolumeSubject if detail["level"] == "volume" else DetailedHead
+    return kind(spec, seed=int(detail["seed"])).float()
 
 
 def subject_heights(subject) -> tuple[np.ndarray, dict]:

@@ -49,6 +49,12 @@ PART_FADE = 2.0  # main cells over which a learned residual fades out inside a s
 BAKE_VERSION = "1"  # of bake_head's cached grids: raise it when what a bake computes changes
 
 
+def grid_nodes(lo: np.ndarray, hi: np.ndarray, resolution: int) -> Tensor:
+    """The nodes of a resolution^3 grid over [lo, hi] -> [R^3, 3] float64, in the grids' flat order."""
+    axes = [np.linspace(lo[d], hi[d], resolution) for d in range(3)]
+    return torch.from_numpy(np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3))
+
+
 def bake_signed_distance(surface: TemplateSurface, lo: np.ndarray, hi: np.ndarray, resolution: int,
                          coarse: TemplateSurface | None = None, region_signs: bool = False) -> Tensor:
     """Signed distance of surface at the nodes of a resolution^3 grid over [lo, hi] -> [R, R, R] (float32).
@@ -58,8 +64,7 @@ def bake_signed_distance(surface: TemplateSurface, lo: np.ndarray, hi: np.ndarra
     (51 s of 56 on a Loop-subdivided head, 16x the vertices). region_signs (for a closed surface
     only, whose inside no path of far nodes can leave): one sign per region of far nodes."""
     coarse = coarse or surface
-    axes = [np.linspace(lo[d], hi[d], resolution) for d in range(3)]
-    nodes = torch.from_numpy(np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)).to(surface.vertices)
+    nodes = grid_nodes(lo, hi, resolution).to(surface.vertices)
     d = coarse.signed_distance(nodes)
     cell = float(((hi - lo) / (resolution - 1)).max())
     tri = coarse.vertices[coarse.faces]
@@ -241,8 +246,13 @@ def bake_head(head, resolution: int, parts: bool = False, smooth: int = 0, face:
                        repr((resolution, bool(parts), int(smooth), float(face), BAND_CELLS, SMALL_PART, PART_CELL,
                              PART_PAD, FACE_PAD, FACE_DEPTH, FACE_RAMP)))
     arrays = load_or_build(f"template-sdf-{key}", BAKE_VERSION,
-                           lambda: _bake_arrays(verts, head.faces, landmarks, resolution, parts, smooth, face))
-    t = {k: torch.from_numpy(v) for k, v in arrays.items()}
+                           lambda: bake_arrays(verts, head.faces, landmarks, resolution, parts, smooth, face))
+    return baked_grids(arrays)
+
+
+def baked_grids(arrays: dict) -> tuple:
+    """bake_arrays' named arrays -> what TemplateSDF's bake returns: (grid, lo, hi[, parts[, face]]) tensors."""
+    t = {k: torch.from_numpy(np.asarray(v)) for k, v in arrays.items()}
     out = (t["grid"], t["lo"], t["hi"])
     if "part_grid" in t:
         out += ((t["part_grid"], t["part_lo"], t["part_hi"]),)
@@ -251,11 +261,11 @@ def bake_head(head, resolution: int, parts: bool = False, smooth: int = 0, face:
     return out
 
 
-def _bake_arrays(verts: Tensor, faces: Tensor, landmarks: Tensor | None, resolution: int, parts: bool, smooth: int,
-                 face: float) -> dict:
+def bake_arrays(verts: Tensor, faces: Tensor, landmarks: Tensor | None, resolution: int, parts: bool, smooth: int,
+                 face: float, box: tuple | None = None) -> dict:
     """bake_head's grids as named arrays (what its cache holds). landmarks: [68, 3] canonical, or None (no face
-    grid)."""
-    lo, hi = template_box(verts.double().cpu().numpy())
+    grid); box: (lo [3], hi [3]) of the main grid, default the template's box."""
+    lo, hi = box if box is not None else template_box(verts.double().cpu().numpy())
     out = {"lo": lo, "hi": hi}
     if not parts:
         out["grid"] = bake_union(verts, faces, lo, hi, resolution, smooth=smooth).cpu().numpy()

@@ -221,10 +221,11 @@ class VolumeSubject(nn.Module):
         seed = subject_seed(spec.name) if seed is None else seed
         self.head = DetailedHead(spec, seed=seed, scale=scale)
         self.params = v = VolumeParams.draw(seed)
+        self.scale = scale
         dense = self.head.base.spec
         rest = dense.v_template.astype(np.float64)
         lmk = np.einsum("lkd,lk->ld", rest[dense.faces[dense.lmk_faces]], dense.lmk_bary)
-        frame = HeadFrame.of(rest, lmk, dense.weights)
+        self.frame = frame = HeadFrame.of(rest, lmk, dense.weights)
         layers = self.head.layers
         # the beard: the jaw's skin below the mouth, grown along its normals
         beard = np.zeros(len(rest))
@@ -284,6 +285,20 @@ class VolumeSubject(nn.Module):
 
     def canonical_mesh(self) -> Tensor:
         return self(*self.head.base.canonical_condition()).vertices[0]
+
+    def solids_sdf(self, points: Tensor) -> Tensor:
+        """points [N, 3] in the canonical space (scaled units) -> [N] the signed distance bound of the hair and
+        the torso together (their minimum; the head's own skin is not in it): the solids the hair's and torso's
+        meshes were cut from, moved as forward moves them at the canonical condition."""
+        with torch.no_grad():
+            A = self(*self.head.base.canonical_condition()).transforms[0].double()  # [5, 4, 4]
+        q = points.detach().double().cpu()
+
+        def rest(joint: int) -> np.ndarray:  # the canonical points in the part's rest frame, metres
+            return (((q - A[joint, :3, 3]) @ A[joint, :3, :3]) / self.scale).numpy()
+
+        d = np.minimum(hair_solid(rest(NECK), self.frame, self.params), torso_solid(rest(GLOBAL), self.frame))
+        return torch.from_numpy(d * self.scale).to(points)
 
     def forward(self, expression: Tensor, pose: Tensor) -> HeadOutput:
         """expression: [B, 50], pose: [B, 15] -> every vertex posed (head, hair, torso), the head's landmarks."""

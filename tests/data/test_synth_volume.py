@@ -38,3 +38,18 @@ def test_volume_frames_show_hair_and_clothing_with_their_classes(volume_dir):
     assert rows[0] < rows[1]
     # the GT mesh of the test split is the visible surface of every part
     assert (volume_dir / "test" / "mesh" / "1.ply").is_file()
+
+
+def test_a_volume_split_names_its_subject_for_the_ceiling_only(volume_dir):
+    import torch
+
+    from imavatar.data.locate import open_split
+    from imavatar.eval.detail_fit import detailed_subject
+    from imavatar.morphable.volume import VolumeSubject
+
+    split = open_split(volume_dir, "test")
+    assert detailed_subject(split) is None  # the detail fit compares heights on a head: not a volume's
+    subject = detailed_subject(split, ("full", "volume"))
+    assert isinstance(subject, VolumeSubject)
+    own = VolumeSubject(build_builtin_head(7)).float()  # the recorded seed rebuilds the rendered subject
+    assert torch.equal(subject.faces, own.faces) and torch.equal(subject.hair_rest, own.hair_rest)

@@ -67,6 +67,35 @@ def test_the_ceiling_avatar_has_the_subjects_surface_and_no_residual():
     assert ceiling.avatar.geometry.prior.face_resolution > 0
 
 
+@pytest.mark.slow  # the subject meshes its parts in ~10 s
+def test_a_volume_subjects_ceiling_has_its_hair_and_torso():
+    from imavatar.morphable.volume import VolumeSubject
+
+    spec = resolve_subject("builtin:7")
+    subject = VolumeSubject(spec).float()  # a bob, a beard, the torso
+    trained = _trained(spec, 48)
+    ceiling = with_subject_surface(trained, subject).avatar.geometry
+    with torch.no_grad():
+        v = subject.canonical_mesh()
+        used = np.unique(subject.faces.numpy())
+        parts = v[used[used >= subject.n_head]]  # the hair's and torso's surface
+        eps = 1e-3
+        offsets = torch.eye(3) * eps  # the solids' gradient by central differences: their outward normal
+        grad = torch.stack([(subject.solids_sdf(parts + o) - subject.solids_sdf(parts - o)) / (2 * eps)
+                            for o in offsets], -1)
+        normals = grad / grad.norm(dim=-1, keepdim=True).clamp_min(1e-9)
+        cell = float(((ceiling.prior.hi - ceiling.prior.lo) / (ceiling.prior.resolution - 1)).max())
+        on = ceiling.sdf(parts)
+        out, inside = ceiling.sdf(parts + 2 * cell * normals), ceiling.sdf(parts - 2 * cell * normals)
+        template = trained.avatar.geometry.sdf(parts)
+    # the hair and torso lie on the ceiling's surface (a cell at 48^3 is ~2.7 cm, scaled units ~0.05), with
+    # outside beyond them and inside beneath; the template start has no hair or torso there
+    assert float(on.abs().median()) < 0.15 * cell and float(on.abs().median()) < 0.1 * float(template.abs().median())
+    assert float((out > 0).float().mean()) > 0.97 and float((inside < 0).float().mean()) > 0.97
+    lo, hi = ceiling.prior.lo, ceiling.prior.hi  # the main grid's box holds the whole subject
+    assert bool(((v >= lo) & (v <= hi)).all())
+
+
 def test_a_subject_with_some_layers_carries_just_those_and_with_none_is_its_base_head():
     subject = DetailedHead(resolve_subject("builtin:0")).float()
     parts = {name: subject.with_layers(LAYER_SETS[name]).offsets for name in ("identity", "relief+hair", "none")}

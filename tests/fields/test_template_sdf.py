@@ -318,7 +318,7 @@ def test_a_head_without_landmarks_gets_no_face_grid():
 
 
 def test_the_heads_grids_are_cached_by_template_and_settings(tmp_path, monkeypatch):
-    from imavatar.fields.template_sdf import _bake_arrays, bake_head
+    from imavatar.fields.template_sdf import bake_arrays, bake_head
 
     monkeypatch.setenv("IMAVATAR_CACHE_DIR", str(tmp_path))
     head = MorphableHead(resolve_subject("builtin:0"))
@@ -327,7 +327,7 @@ def test_the_heads_grids_are_cached_by_template_and_settings(tmp_path, monkeypat
     with torch.no_grad():
         verts = head.canonical_mesh()
         landmarks = head.landmarks(verts[None])[0]
-    ref = _bake_arrays(verts, head.faces, landmarks, 24, True, 0, 0.5)  # computed, not read
+    ref = bake_arrays(verts, head.faces, landmarks, 24, True, 0, 0.5)  # computed, not read
     again = bake_head(head, 24, parts=True, face=0.5)  # read back
     flat = lambda out: [out[0], out[1], out[2], *out[3], *out[4]]  # noqa: E731
     names = ["grid", "lo", "hi", "part_grid", "part_lo", "part_hi", "face_grid", "face_lo", "face_hi"]

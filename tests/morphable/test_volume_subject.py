@@ -102,3 +102,18 @@ def test_every_style_covers_the_crown_and_leaves_the_face_open():
     assert torso_solid(np.array([[0.0, frame.bottom_y, frame.neck_center[2]]]), frame)[0] < 0  # the neck's end
     labels = head_labels(spec)
     assert (labels == EYES).sum() > 0 and (labels == MOUTH).sum() > 0 and (labels == HAIR).sum() == 0
+
+
+def test_the_solids_sdf_is_zero_on_the_hair_and_torso_meshes_and_negative_inside(subject):
+    with torch.no_grad():
+        v = subject.canonical_mesh()
+    used = np.unique(subject.faces.numpy())
+    parts = used[used >= subject.n_head]  # the hair's and torso's vertices the union's surface keeps
+    d = subject.solids_sdf(v[parts]).numpy()
+    on = np.abs(d) < 0.001 * subject.scale  # a mesh vertex can lie just inside the other part's solid
+    assert on.mean() > 0.95
+    assert np.abs(d).max() < 0.01 * subject.scale  # and no deeper than the seams the meshes straddle
+    top = v[:subject.n_head][v[:subject.n_head, 1].argmax()]  # the scalp's top is under the hair
+    assert float(subject.solids_sdf(top[None])[0]) < -0.02 * subject.scale
+    nose = v[:subject.n_head][v[:subject.n_head, 2].argmax()]  # the face is open
+    assert float(subject.solids_sdf(nose[None])[0]) > 0.0
