@@ -49,7 +49,9 @@ def test_the_worker_ends_with_its_caller_killed_or_interrupted():
     workers = [int(p.stdout.readline()) for p in (killed, interrupted)]
     os.kill(killed.pid, signal.SIGKILL)  # no clean-up code runs: the closed pipe alone ends the worker
     os.killpg(interrupted.pid, signal.SIGINT)  # Ctrl-C reaches the whole process group
-    assert killed.wait(10) == -signal.SIGKILL and interrupted.wait(10) != 0
+    # a loaded machine (the suite's other worker training) can take seconds to tear an interpreter down; the holder
+    # sleeps 60 s, so 30 s still tells an ended process from one that ignored the signal
+    assert killed.wait(30) == -signal.SIGKILL and interrupted.wait(30) != 0
     assert gone(workers[0], 5.0) and gone(workers[1], 5.0)
 
 

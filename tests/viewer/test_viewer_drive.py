@@ -111,7 +111,7 @@ def test_window_follows_the_driver_and_ends_its_worker(video, headless_drive, sp
         picture_rect = data["rects"].get("drive_pause")
     finally:
         proc.send_signal(signal.SIGINT)  # Ctrl-C
-        out, _ = proc.communicate(timeout=30)
+        out, _ = proc.communicate(timeout=60)  # the window, its driver process and the worker, on a loaded machine
     text = out.decode(errors="replace")
     assert proc.returncode == 130, text[-2000:]
     assert gone(pid, 5.0), "the face-mesh worker outlived the window"
