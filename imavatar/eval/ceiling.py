@@ -19,8 +19,8 @@ import torch
 from ..errors import ImavatarError
 from ..fields.template_prior import template_box
 from ..fields.template_sdf import TemplateSDF, bake_arrays, baked_grids, grid_nodes
-from ..morphable.volume import VolumeSubject
 from ..morphable.detail import HEIGHT_LAYERS
+from ..morphable.volume import VolumeSubject
 
 # the subject's height layers a partial ceiling keeps: what learning just those would reach
 LAYER_SETS = {"all": HEIGHT_LAYERS, "identity": ("identity",), "relief+hair": ("relief", "hair"), "none": ()}
@@ -28,9 +28,10 @@ LAYER_SETS = {"all": HEIGHT_LAYERS, "identity": ("identity",), "relief+hair": ("
 
 def with_subject_surface(trained, subject):
     """trained (TrainedAvatar with a template sdf start), subject (a head: canonical_mesh(), faces, spec,
-    landmarks(), e.g. morphable/detail.py's DetailedHead or morphable/volume.py's VolumeSubject) -> a copy of it whose canonical sdf is the
-    subject's surface baked as its template sdf was (resolution, parts, smoothing, gradient, face grid)
-    and whose learned residual is off. Texture features and the deformation stay the trained ones."""
+    landmarks(), e.g. morphable/detail.py's DetailedHead or morphable/volume.py's VolumeSubject) -> a copy
+    of it whose canonical sdf is the subject's surface baked as its template sdf was (resolution, parts,
+    smoothing, gradient, face grid) and whose learned residual is off. Texture features and the deformation
+    stay the trained ones."""
     geometry = getattr(trained.avatar, "geometry", None)
     prior = getattr(geometry, "prior", None)
     if prior is None:
@@ -55,7 +56,9 @@ def bake_volume(subject: VolumeSubject, resolution: int, parts: bool, smooth: in
     """A volume subject's surface as bake_head's grids: its head's closed mesh baked as bake_head bakes a head
     (parts, smoothing, face grid), on a box over the whole subject, and at every node of the main and face
     grids the minimum with the hair's and torso's own signed distance (the meshes of those parts are open
-    where they meet the head, so no sign can be read off them). Not cached: a ceiling is evaluated once."""
+    where they meet the head, so no sign can be read off them). The node counts are the avatar's, over a box
+    that also holds the hair and torso, so the cells are coarser than its own: a conservative ceiling. Not
+    cached: a ceiling is evaluated once."""
     with torch.no_grad():
         verts = subject.canonical_mesh()  # [V, 3] head, hair and torso
         head = verts[:subject.n_head]
@@ -68,7 +71,8 @@ def bake_volume(subject: VolumeSubject, resolution: int, parts: bool, smooth: in
         grid = arrays[prefix + "grid"]
         nodes = grid_nodes(arrays[prefix + "lo"] if prefix else box[0], arrays[prefix + "hi"] if prefix else box[1],
                            grid.shape[0])
-        arrays[prefix + "grid"] = np.minimum(grid, subject.solids_sdf(nodes).numpy().reshape(grid.shape)).astype(grid.dtype)
+        solids = subject.solids_sdf(nodes).numpy().reshape(grid.shape)
+        arrays[prefix + "grid"] = np.minimum(grid, solids).astype(grid.dtype)
     return baked_grids(arrays)
 
 

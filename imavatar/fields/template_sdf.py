@@ -262,7 +262,7 @@ def baked_grids(arrays: dict) -> tuple:
 
 
 def bake_arrays(verts: Tensor, faces: Tensor, landmarks: Tensor | None, resolution: int, parts: bool, smooth: int,
-                 face: float, box: tuple | None = None) -> dict:
+                face: float, box: tuple | None = None) -> dict:
     """bake_head's grids as named arrays (what its cache holds). landmarks: [68, 3] canonical, or None (no face
     grid); box: (lo [3], hi [3]) of the main grid, default the template's box."""
     lo, hi = box if box is not None else template_box(verts.double().cpu().numpy())
