@@ -208,3 +208,36 @@ def test_ceiling_layers_without_the_ceiling_is_one_line(tiny_dataset, tmp_path, 
                  "--ceiling-layers", "--quiet"]) == 2
     err = capsys.readouterr().err.strip()
     assert "--ceiling-layers: add --ceiling" in err and len(err.splitlines()) == 1
+
+
+@pytest.mark.gl
+@pytest.mark.slow
+def test_eval_of_a_checkpoint_on_volume_data_reports_the_silhouettes_ceiling(tmp_path, capsys):
+    import json
+    import sys
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "train"))
+    from test_trainer import tiny_config
+
+    from imavatar.train.trainer import Trainer
+
+    data = tmp_path / "data"
+    generate(data, resolve_subject("builtin:7"), SynthConfig(resolution=24, train_frames=2, test_frames=1,
+                                                            detail="volume"), progress=False)
+    cfg = tiny_config(init="template", resolution=24, rays=64, template_sdf_resolution=24, template_sdf_parts=True,
+                      init_deformation_steps=0, lr_warmup=0)
+    Trainer(data, tmp_path / "run", cfg, progress=False).run(iters=2)
+    args = ["eval", str(tmp_path / "run" / "ckpt.pt"), "--data", str(data), "--mesh-res", "24", "--quiet"]
+    assert main([*args, "--out", str(tmp_path / "layers.json"), "--ceiling", "--ceiling-layers"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "--ceiling-layers needs --detail full data" in err and len(err.splitlines()) == 1
+    out = tmp_path / "m.json"
+    assert main([*args, "--out", str(out), "--ceiling"]) == 0
+    assert "silhouette IoU" in capsys.readouterr().out
+    metrics = json.loads(out.read_text())
+    assert "detail_fit" not in metrics  # heights on a head: not a volume subject's
+    c = metrics["ceiling"]
+    # the subject's own hair and torso on two training steps' deformation: the silhouette far above the barely
+    # trained avatar's (measured 0.954 against 0.329 at 24 px)
+    assert c["silhouette_iou"] > 0.9 and c["silhouette_iou"] > metrics["silhouette_iou"] + 0.1
+
