@@ -148,6 +148,7 @@ def run(args) -> int:
     from imavatar.eval.detail_fit import detail_fit, detailed_subject
     from imavatar.eval.evaluate import evaluate
     from imavatar.eval.template import evaluate_template
+    from imavatar.morphable.volume import VolumeSubject
     from imavatar.train.model_io import load_trained_avatar, resolve_device
 
     if args.ceiling_layers and not args.ceiling:
@@ -161,9 +162,9 @@ def run(args) -> int:
         return report(args, evaluate_head(args))
 
     trained = load_trained_avatar(args.checkpoint, trust=args.trust_checkpoint, device=resolve_device(args.device))
-    split = open_split(args.data, args.split)
-    subject = detailed_subject(split)
-    surface = detailed_subject(split, ("full", "volume")) if args.ceiling else None
+    # built once: a volume subject (seconds to mesh) only when the ceiling asks for it
+    surface = detailed_subject(open_split(args.data, args.split), ("full", "volume") if args.ceiling else ("full",))
+    subject = None if isinstance(surface, VolumeSubject) else surface  # the detail fit's: a head with height layers
     if args.ceiling and surface is None:
         raise ImavatarError(f"{args.data}: --ceiling needs a synthetic dataset rendered with --detail full or volume "
                             f"(its {args.split} split records no detailed subject)")

@@ -291,7 +291,7 @@ class VolumeSubject(nn.Module):
         the torso together (their minimum; the head's own skin is not in it): the solids the hair's and torso's
         meshes were cut from, moved as forward moves them at the canonical condition."""
         with torch.no_grad():
-            A = self(*self.head.base.canonical_condition()).transforms[0].double()  # [5, 4, 4]
+            A = self.head(*self.head.base.canonical_condition()).transforms[0].double()  # [5, 4, 4], as forward's
         q = points.detach().double().cpu()
 
         def rest(joint: int) -> np.ndarray:  # the canonical points in the part's rest frame, metres

@@ -5,9 +5,9 @@ w(x_c) on the ray hold for every parameter value, so d sdf(x_c) / d params = 0 a
 evaluated there, cannot push a false surface back (measured on a trained volume avatar: gradient
 norm 1e-9 for its false hits, 0.13 for the same rays at the point below). IDR, which IMAvatar's mask
 loss follows, gives these rays the minimum-sdf point over the ray behind the hit instead: a point
-inside the surface whose sdf the mask term raises. Here: `samples` points over a window of `window` behind the hit, correspondences
-seeded at the hit's canonical point, and the minimum's point carries the non-surface gradient of
-misses (w(x_c) = x_d* held, Eq. 10).
+inside the surface whose sdf the mask term raises. Here: `samples` points over a window of `window`
+behind the hit, correspondences seeded at the hit's canonical point, and the minimum's point carries
+the non-surface gradient of misses (w(x_c) = x_d* held, Eq. 10).
 
     sdf = behind_hit_sdf(avatar, cond, rays, out.depth.reshape(-1), out.x_c.reshape(-1, 3),
                          out.x_d.reshape(-1, 3), rows, window, samples)   # [m], with gradients

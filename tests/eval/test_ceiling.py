@@ -37,6 +37,25 @@ def _trained(spec, template_sdf: int) -> TrainedAvatar:
                          path=Path("ckpt.pt"), config={}, intrinsics=None)
 
 
+def _tiny_run(tmp_path: Path, subject: str, detail: str) -> tuple[Path, Path]:
+    """A 24 px synthetic dataset of the subject at that detail and a checkpoint trained on it for two steps
+    (template sdf start with parts) -> (data folder, checkpoint)."""
+    import sys
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "train"))
+    from test_trainer import tiny_config
+
+    from imavatar.train.trainer import Trainer
+
+    data = tmp_path / "data"
+    generate(data, resolve_subject(subject), SynthConfig(resolution=24, train_frames=2, test_frames=1, detail=detail),
+             progress=False)
+    cfg = tiny_config(init="template", resolution=24, rays=64, template_sdf_resolution=24, template_sdf_parts=True,
+                      init_deformation_steps=0, lr_warmup=0)
+    Trainer(data, tmp_path / "run", cfg, progress=False).run(iters=2)
+    return data, tmp_path / "run" / "ckpt.pt"
+
+
 def test_the_detailed_subjects_canonical_mesh_carries_its_offsets_on_the_canonical_pose():
     spec = resolve_subject("builtin:0")
     subject = DetailedHead(spec).float()
@@ -176,21 +195,10 @@ def test_a_ceiling_asked_of_a_head_is_one_line(tiny_dataset, tmp_path, capsys):
 @pytest.mark.slow
 def test_eval_of_a_checkpoint_on_detailed_data_reports_the_detail_fit_and_the_ceiling(tmp_path, capsys):
     import json
-    import sys
 
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "train"))
-    from test_trainer import tiny_config
-
-    from imavatar.train.trainer import Trainer
-
-    data = tmp_path / "data"
-    generate(data, resolve_subject("builtin:0"), SynthConfig(resolution=24, train_frames=2, test_frames=1,
-                                                            detail="full"), progress=False)
-    cfg = tiny_config(init="template", resolution=24, rays=64, template_sdf_resolution=24, template_sdf_parts=True,
-                      init_deformation_steps=0, lr_warmup=0)
-    Trainer(data, tmp_path / "run", cfg, progress=False).run(iters=2)
+    data, ckpt = _tiny_run(tmp_path, "builtin:0", "full")
     out = tmp_path / "m.json"
-    assert main(["eval", str(tmp_path / "run" / "ckpt.pt"), "--data", str(data), "--out", str(out), "--ceiling",
+    assert main(["eval", str(ckpt), "--data", str(data), "--out", str(out), "--ceiling",
                  "--ceiling-layers", "--mesh-res", "24", "--quiet"]) == 0
     printed = capsys.readouterr().out
     assert "identity offsets" in printed and "ceiling" in printed and "its base head" in printed
@@ -214,20 +222,9 @@ def test_ceiling_layers_without_the_ceiling_is_one_line(tiny_dataset, tmp_path, 
 @pytest.mark.slow
 def test_eval_of_a_checkpoint_on_volume_data_reports_the_silhouettes_ceiling(tmp_path, capsys):
     import json
-    import sys
 
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "train"))
-    from test_trainer import tiny_config
-
-    from imavatar.train.trainer import Trainer
-
-    data = tmp_path / "data"
-    generate(data, resolve_subject("builtin:7"), SynthConfig(resolution=24, train_frames=2, test_frames=1,
-                                                            detail="volume"), progress=False)
-    cfg = tiny_config(init="template", resolution=24, rays=64, template_sdf_resolution=24, template_sdf_parts=True,
-                      init_deformation_steps=0, lr_warmup=0)
-    Trainer(data, tmp_path / "run", cfg, progress=False).run(iters=2)
-    args = ["eval", str(tmp_path / "run" / "ckpt.pt"), "--data", str(data), "--mesh-res", "24", "--quiet"]
+    data, ckpt = _tiny_run(tmp_path, "builtin:7", "volume")
+    args = ["eval", str(ckpt), "--data", str(data), "--mesh-res", "24", "--quiet"]
     assert main([*args, "--out", str(tmp_path / "layers.json"), "--ceiling", "--ceiling-layers"]) == 2
     err = capsys.readouterr().err.strip()
     assert "--ceiling-layers needs --detail full data" in err and len(err.splitlines()) == 1
