@@ -17,6 +17,8 @@ first 25 frames, against the subject's own parameters), over the frames fitted o
                 displacement of the face (up to 10, those carrying >= 1 % of its spread), in an orthonormal
                 basis of the head's expression space (expression_coordinates: the built-in coefficients are
                 not identifiable, so the target is judged here)
+  expr_pc_gain  the mean slope of the fitted on the true value along those directions (1: the full movement;
+                a prior that lifts the correlation by muting the face shows here)
   expr10_corr   mean correlation of the 10 coefficients with the largest true spread (the former figure;
                 it also scores which of two equivalent coefficient vectors the fit chose)
 
@@ -101,15 +103,19 @@ def expression_coordinates() -> np.ndarray:
     return S[:rank, None] * Vt[:rank]
 
 
-def principal_corr(coords: np.ndarray, true_coords: np.ndarray, most: int = 10, share: float = 0.01) -> float:
-    """Fitted vs true coordinates [N, r] -> mean correlation along the principal directions of the truth's
-    spread that carry at least `share` of it (at most `most` of them)."""
+def principal_fit(coords: np.ndarray, true_coords: np.ndarray, most: int = 10,
+                  share: float = 0.01) -> tuple[float, float]:
+    """Fitted vs true coordinates [N, r] -> (mean correlation, mean gain) along the principal directions of
+    the truth's spread that carry at least `share` of it (at most `most` of them); the gain is the slope of
+    the fitted on the true value (1: the full movement, below: a muted one)."""
     centred = true_coords - true_coords.mean(0)
     var, vecs = np.linalg.eigh(centred.T @ centred)
     var, vecs = var[::-1], vecs[:, ::-1]
     keep = vecs[:, :max(1, min(most, int((var >= share * var.sum()).sum())))]
     a, b = coords @ keep, true_coords @ keep
-    return float(np.mean([np.corrcoef(a[:, j], b[:, j])[0, 1] for j in range(keep.shape[1])]))
+    corr = [np.corrcoef(a[:, j], b[:, j])[0, 1] for j in range(keep.shape[1])]
+    gain = [np.polyfit(b[:, j], a[:, j], 1)[0] for j in range(keep.shape[1])]
+    return float(np.mean(corr)), float(np.mean(gain))
 
 
 def accuracy(expression: np.ndarray, pose: np.ndarray, true_expr: np.ndarray, true_pose: np.ndarray,
@@ -119,9 +125,10 @@ def accuracy(expression: np.ndarray, pose: np.ndarray, true_expr: np.ndarray, tr
 
     rel = Rotation.from_rotvec(pose[:, 3:6]).inv() * Rotation.from_rotvec(true_pose[:, 3:6])
     top = np.argsort(true_expr.std(0))[::-1][:10]
+    pc_corr, pc_gain = principal_fit(expression @ coordinates.T, true_expr @ coordinates.T)
     return {"jaw_corr": float(np.corrcoef(pose[:, 6], true_pose[:, 6])[0, 1]),
             "neck_deg": float(np.degrees(rel.magnitude()).mean()),
-            "expr_pc_corr": principal_corr(expression @ coordinates.T, true_expr @ coordinates.T),
+            "expr_pc_corr": pc_corr, "expr_pc_gain": pc_gain,
             "expr10_corr": float(np.mean([np.corrcoef(expression[:, k], true_expr[:, k])[0, 1] for k in top])),
             "frames": int(len(pose))}
 
@@ -198,10 +205,10 @@ def report(rows: list[dict], timing: dict, args) -> None:
           f"avatar {args.avatar}, mode absolute, identity from the first {args.identity_frames} frames")
     print()
     print(f"{'motion':9s} {'skin':11s} {'keypoints':22s} {'frames':>6s} {'jaw corr':>9s} {'neck deg':>9s} "
-          f"{'expr PC corr':>13s} {'coeff10 corr':>13s}")
+          f"{'expr PC corr':>13s} {'PC gain':>8s} {'coeff10 corr':>13s}")
     for r in rows:
         print(f"{r['motion']:9s} {r['skin']:11s} {r['keypoints']:22s} {r['frames']:6d} {r['jaw_corr']:9.3f} "
-              f"{r['neck_deg']:9.2f} {r['expr_pc_corr']:13.3f} {r['expr10_corr']:13.3f}")
+              f"{r['neck_deg']:9.2f} {r['expr_pc_corr']:13.3f} {r['expr_pc_gain']:8.2f} {r['expr10_corr']:13.3f}")
     for r in rows:
         if r["keypoints"] == "face mesh":
             print(f"  {r['motion']}, {r['skin']}: jaw {_met('jaw_corr', r['jaw_corr'])}, "

@@ -9,9 +9,9 @@ from __future__ import annotations
 from ._options import add_config_arguments, add_trust_option, config_from_args
 
 HELP = "drive an avatar with the face in a video or a webcam: fitted parameters, retargeted ones, a side-by-side mp4"
-OPTIONS = ("identity_frames", "smooth", "fit.iters", "fit.tracking.iters", "retarget.mode", "retarget.expression_scale",
-           "retarget.neutral_seconds", "filter.min_cutoff", "filter.beta")  # DriveConfig's flags
-RENAME = {"fit.iters": "fit_iters", "fit.tracking.iters": "identity_iters"}
+OPTIONS = ("identity_frames", "smooth", "fit.iters", "fit.tracking.iters", "fit.dense_weight", "retarget.mode",
+           "retarget.expression_scale", "retarget.neutral_seconds", "filter.min_cutoff", "filter.beta")  # DriveConfig's
+RENAME = {"fit.iters": "fit_iters", "fit.tracking.iters": "identity_iters", "fit.dense_weight": "dense_weight"}
 VIDEO = "driven.mp4"
 
 
@@ -126,6 +126,7 @@ def run(args) -> int:
             record = DriveRecord(out, (W, H), intrinsics, meta, images=not args.no_images)
             driver = Driver(head, pixel_intrinsics(intrinsics, W, H), cfg, identity, detector=mesh,
                             progress=not args.quiet)
+            meta["dense_points"] = 0 if driver.dense is None else len(driver.dense.point)  # in the expression pass
             summary, paths = _drive(frames, mesh, driver, view, record, args)
         finally:
             view.close()

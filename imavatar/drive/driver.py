@@ -6,7 +6,8 @@
             show(step.expression, step.pose)
 
 Per frame: the face mesh (stream.py, tracking mode) -> 68 (+2) keypoints in the driver head's
-convention -> the per-frame fit (fit.py) from the previous frame -> retargeting (retarget.py) ->
+convention, and on the built-in topology its other points as dense points (preprocess/dense.py) -> the
+per-frame fit (fit.py) from the previous frame -> retargeting (retarget.py) ->
 One Euro smoothing (filters.py). A frame without a face keeps the last pose. Without a given
 identity the first `identity_frames` frames with a face are held back, fitted together by the
 tracker (identity.fit_identity), and then given out at once, marked as calibration frames.
@@ -19,6 +20,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import ImavatarError
+from ..preprocess.dense import DenseTable, dense_table, fits_topology
 from ..preprocess.landmarks import mediapipe_keypoints
 from .filters import OneEuroFilter, OneEuroParams
 from .fit import FitConfig, FrameFitter, frame_parameters, frame_vector
@@ -39,6 +41,7 @@ class DriveConfig:
     def check(self) -> "DriveConfig":
         if self.identity_frames < 1:
             raise ImavatarError(f"--identity-frames must be >= 1, got {self.identity_frames}")
+        self.fit.check()
         self.retarget.check()
         self.filter.check()
         return self
@@ -81,6 +84,7 @@ class Driver:
         self.progress = progress
         self.detector = detector
         self.avatar_neutral = avatar_neutral or zero_neutral()
+        self.dense = self._dense_table()
         self.identity: Identity | None = None
         self.fitter: FrameFitter | None = None
         self.calibration_ms: float | None = None  # the identity's batch fit
@@ -98,26 +102,40 @@ class Driver:
     def calibrating(self) -> bool:
         return self.fitter is None
 
+    def _dense_table(self) -> DenseTable | None:
+        """The dense points' table when the fit uses them and the head is on its topology, else None."""
+        if self.cfg.fit.dense_weight <= 0 or self.head.convention != "builtin":
+            return None
+        table = dense_table()
+        return table if fits_topology(table, self.head.spec.num_vertices) else None
+
     def _use(self, identity: Identity, count: int = 70) -> None:
         self.identity = identity
-        self.fitter = FrameFitter(identity.landmark_model(), self.K, count, self.cfg.fit)
+        dense = None if self.dense is None else (self.dense.index, self.dense.weight)
+        self.fitter = FrameFitter(identity.landmark_model(dense), self.K, count, self.cfg.fit)
 
     # ------------------------------------------------------------------ frames in
     def keypoints(self, hit) -> np.ndarray | None:
         """A face-mesh hit -> the driver head's 68 + 2 keypoints [70, 2] pixels (None: no face)."""
         return mediapipe_keypoints(hit.points[:, :2], self.head.convention) if hit.found else None
 
+    def dense_points(self, hit) -> np.ndarray | None:
+        """A face-mesh hit -> the dense points [D, 2] pixels the fit uses (None: no face, or none used)."""
+        return self.dense.observe(hit.points[:, :2]) if hit.found and self.dense is not None else None
+
     def step(self, frame: np.ndarray, t: float, index: int | None = None) -> list[DriveStep]:
         """A frame [H, W, 3] uint8 RGB at time t (seconds) -> the steps completed by it."""
         if self.detector is None:
             raise ImavatarError("driver: no face detector given (pass detector=FaceMeshStream())")
         t0 = time.perf_counter()
-        kp = self.keypoints(self.detector.detect(frame))
-        return self.step_keypoints(kp, t, _ms(t0), index)
+        hit = self.detector.detect(frame)
+        kp, dense = self.keypoints(hit), self.dense_points(hit)
+        return self.step_keypoints(kp, t, _ms(t0), index, dense)
 
     def step_keypoints(self, keypoints: np.ndarray | None, t: float, detect_ms: float = 0.0,
-                       index: int | None = None) -> list[DriveStep]:
-        """Keypoints [70, 2] pixels of a frame at time t (None: no face) -> the steps completed by it."""
+                       index: int | None = None, dense: np.ndarray | None = None) -> list[DriveStep]:
+        """Keypoints [70, 2] pixels of a frame at time t (None: no face), its dense points [D, 2] (None: the
+        keypoints alone; the identity's batch fit uses the keypoints only) -> the steps completed by it."""
         index = self.count if index is None else int(index)
         self.count += 1
         if self.fitter is None:
@@ -128,7 +146,7 @@ class Driver:
         t0 = time.perf_counter()
         error = None
         if keypoints is not None:
-            fit = self.fitter.fit(keypoints, self._last)
+            fit = self.fitter.fit(keypoints, self._last, dense=dense)
             self._last, error = fit.x, fit.error_px
         ms = {"detect": detect_ms, "fit": _ms(t0)}
         return [self._emit(index, float(t), keypoints, error, False, ms)]

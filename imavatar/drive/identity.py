@@ -94,8 +94,9 @@ class Identity:
     spec: HeadSpec  # the driver's head with them baked in
     source: str  # where they came from (for the record)
 
-    def landmark_model(self) -> LandmarkModel:
-        return LandmarkModel(MorphableHead(self.spec).float())
+    def landmark_model(self, dense: tuple[np.ndarray, np.ndarray] | None = None) -> LandmarkModel:
+        """dense: (index [D, n], weight [D, n]) extra surface points (preprocess/dense.py), or None."""
+        return LandmarkModel(MorphableHead(self.spec).float(), None, dense)
 
 
 def crop_size(keypoints: np.ndarray) -> float:

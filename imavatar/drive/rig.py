@@ -34,11 +34,14 @@ def point_vertices(model: LandmarkModel) -> tuple[Tensor, Tensor]:
 class LandmarkRig(nn.Module):
     """Same outputs as LandmarkModel(expression, pose) for a model without a shape to fit."""
 
-    def __init__(self, model: LandmarkModel):
+    def __init__(self, model: LandmarkModel, rows: Tensor | None = None):
+        """rows [R]: evaluate only these of the model's output points, in this order (None: all of them)."""
         super().__init__()
         if model.n_shape:
             raise ValueError("LandmarkRig: bake the shape into the head first (its identity is fixed)")
         index, beta = point_vertices(model)  # [P, n]
+        if rows is not None:
+            index, beta = index[rows], beta[rows]
         Wb = beta[:, :, None] * model.weights[index]  # [P, n, J]
         P, J = index.shape[0], Wb.shape[2]
         self.register_buffer("c", Wb.sum(1))  # [P, J]
@@ -93,7 +96,7 @@ class LandmarkRig(nn.Module):
         return pts[0], ((pts[1:] - pts[0]) / step).permute(1, 2, 0), d_expr.permute(1, 2, 0)
 
     def forward(self, expression: Tensor, pose: Tensor) -> Tensor:
-        """expression [B, 50], pose [B, 15] -> points [B, P, 3] (LandmarkModel's order)."""
+        """expression [B, 50], pose [B, 15] -> points [B, P, 3] (LandmarkModel's order, or the rows')."""
         B = expression.shape[0]
         P, J = self.shape_pj
         rot, A = self._transforms(expression, pose)
