@@ -13,6 +13,8 @@ first 25 frames, against the subject's own parameters), over the frames fitted o
 
   jaw_corr      correlation of the fitted and the true jaw opening (pitch)
   neck_deg      mean angle between the fitted and the true neck rotation, degrees
+  neck_centred_deg  the same after taking out their mean difference (a constant tilt, which relative mode,
+                the default, takes out too)
   expr_pc_corr  the expression: mean correlation along the principal directions of the true expression's
                 displacement of the face (up to 10, those carrying >= 1 % of its spread), in an orthonormal
                 basis of the head's expression space (expression_coordinates: the built-in coefficients are
@@ -24,7 +26,9 @@ first 25 frames, against the subject's own parameters), over the frames fitted o
 
 "all frames" adds the identity's batch-fitted first frames; "smoothed" is DIR/retargeted.json (absolute mode:
 the same fit after the One Euro filter, what the avatar receives). The row "truth (68)" feeds the same per-frame
-fit the subject's true 68 landmarks instead of the face mesh's: what is left is the fit's own share of the error. Motions: `test` is the synthetic benchmark's test
+fit the subject's true 68 landmarks instead of the face mesh's: what is left is the fit's own share of the error;
+"truth (68 + dense)" adds the dense points where a perfect face mesh would put them (the dense table's surface
+points carried to the subject by its registration), which the fit's second pass uses. Motions: `test` is the synthetic benchmark's test
 split (expressions 2-4x the training norm over 20 components, jaw 0.2-0.45 rad, neck 0.16-0.3 rad: the mouth
 moves mostly by expression); `moderate` a talking driver (expressions 1-2x over 10 components, jaw 0-0.35 rad,
 neck 0.05-0.3 rad). Skins: `procedural` is the synthetic heads' own colours; `photo` projects a photograph's
@@ -128,13 +132,53 @@ def accuracy(expression: np.ndarray, pose: np.ndarray, true_expr: np.ndarray, tr
     pc_corr, pc_gain = principal_fit(expression @ coordinates.T, true_expr @ coordinates.T)
     return {"jaw_corr": float(np.corrcoef(pose[:, 6], true_pose[:, 6])[0, 1]),
             "neck_deg": float(np.degrees(rel.magnitude()).mean()),
+            "neck_centred_deg": float(np.degrees((rel.mean().inv() * rel).magnitude()).mean()),
             "expr_pc_corr": pc_corr, "expr_pc_gain": pc_gain,
             "expr10_corr": float(np.mean([np.corrcoef(expression[:, k], true_expr[:, k])[0, 1] for k in top])),
             "frames": int(len(pose))}
 
 
-def truth_keypoint_fit(seq, identity_frames: int, focal: float) -> tuple[np.ndarray, np.ndarray]:
-    """The per-frame fit (after the same batch fit for the identity) on the subject's true 68 landmarks."""
+def true_dense_points(seq, subject: str) -> np.ndarray:
+    """[N, D, 2] pixels of the driver video: where a perfect face mesh would put the dense points (the dense
+    table's surface points of the identity space's head, carried to the subject by its registration, found
+    on the rendered subject's own mesh and moved with it)."""
+    import torch
+
+    from imavatar.data.camera import default_world_mat, intrinsics_matrix, project
+    from imavatar.export.decimate import closest_surface_points
+    from imavatar.morphable.builtin.shape_space import registered_head
+    from imavatar.morphable.detail import DetailedHead
+    from imavatar.morphable.subject import resolve_subject
+    from imavatar.preprocess.dense import dense_table
+
+    table = dense_table()
+    reg = registered_head(int(subject.split(":")[1])).v_template.astype(np.float64)
+    head = DetailedHead(resolve_subject(subject)).double()  # what `synth --detail full` renders
+    wanted = np.einsum("dnk,dn->dk", reg[table.index], table.weight) * head.base.scale  # [D, 3], the head's units
+    expr = torch.from_numpy(np.stack([f.expression for f in seq.frames]).astype(np.float64))
+    pose = torch.from_numpy(np.stack([f.pose for f in seq.frames]).astype(np.float64))
+    with torch.no_grad():
+        rest = head(torch.zeros(1, expr.shape[1], dtype=torch.float64),
+                    torch.zeros(1, pose.shape[1], dtype=torch.float64)).vertices[0].numpy()
+        faces = head.faces.numpy()
+        _, tri, bary = closest_surface_points(rest, faces, wanted, k=32)
+        bary = torch.from_numpy(bary)  # [D, 3]
+        corners = torch.from_numpy(faces[tri].astype(np.int64))  # [D, 3]
+        out = []
+        for a in range(0, len(expr), 25):
+            v = head(expr[a:a + 25], pose[a:a + 25]).vertices  # [B, V, 3]
+            pts = torch.einsum("bdkc,dk->bdc", v[:, corners], bary)
+            K = intrinsics_matrix(torch.from_numpy(np.asarray(seq.intrinsics, np.float32)), RES).double()
+            out.append(project(pts, default_world_mat().double().expand(len(v), 3, 4), K.expand(len(v), 3, 3)))
+    uv = torch.cat(out).numpy()
+    uv[..., 0] += (FRAME[0] - RES) // 2
+    return uv
+
+
+def truth_keypoint_fit(seq, identity_frames: int, focal: float,
+                       dense: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """The per-frame fit (after the same batch fit for the identity) on the subject's true 68 landmarks
+    (and, given, the true dense points [N, D, 2])."""
     from imavatar.drive.driver import DriveConfig, Driver
     from imavatar.drive.identity import camera_intrinsics, driver_head, pixel_intrinsics
     from imavatar.drive.retarget import RetargetConfig
@@ -145,7 +189,9 @@ def truth_keypoint_fit(seq, identity_frames: int, focal: float) -> tuple[np.ndar
     driver = Driver(driver_head(), pixel_intrinsics(camera_intrinsics(W, H, focal), W, H),
                     DriveConfig(identity_frames=identity_frames, smooth=False,
                                 retarget=RetargetConfig(mode="absolute")))
-    steps = [s for i, k in enumerate(kp) for s in driver.step_keypoints(k, i / 25)] + driver.flush()
+    dense = [None] * len(kp) if dense is None else dense
+    steps = [s for i, (k, d) in enumerate(zip(kp, dense)) for s in driver.step_keypoints(k, i / 25, dense=d)]
+    steps += driver.flush()
     params = [s.driver_parameters() for s in steps]
     return np.stack([p[0] for p in params]), np.stack([p[1] for p in params])
 
@@ -191,6 +237,9 @@ def run_motion(args, motion: str, skin: str, work: Path, coordinates: np.ndarray
         e, p = truth_keypoint_fit(truth, args.identity_frames, focal)
         rows.append(dict(row, keypoints="truth (68)",
                          **accuracy(e[live], p[live], true_e[live], true_p[live], coordinates)))
+        e, p = truth_keypoint_fit(truth, args.identity_frames, focal, true_dense_points(truth, args.driver))
+        rows.append(dict(row, keypoints="truth (68 + dense)",
+                         **accuracy(e[live], p[live], true_e[live], true_p[live], coordinates)))
     return rows, timings
 
 
@@ -205,10 +254,11 @@ def report(rows: list[dict], timing: dict, args) -> None:
           f"avatar {args.avatar}, mode absolute, identity from the first {args.identity_frames} frames")
     print()
     print(f"{'motion':9s} {'skin':11s} {'keypoints':22s} {'frames':>6s} {'jaw corr':>9s} {'neck deg':>9s} "
+          f"{'centred':>8s} "
           f"{'expr PC corr':>13s} {'PC gain':>8s} {'coeff10 corr':>13s}")
     for r in rows:
         print(f"{r['motion']:9s} {r['skin']:11s} {r['keypoints']:22s} {r['frames']:6d} {r['jaw_corr']:9.3f} "
-              f"{r['neck_deg']:9.2f} {r['expr_pc_corr']:13.3f} {r['expr_pc_gain']:8.2f} {r['expr10_corr']:13.3f}")
+              f"{r['neck_deg']:9.2f} {r['neck_centred_deg']:8.2f} {r['expr_pc_corr']:13.3f} {r['expr_pc_gain']:8.2f} {r['expr10_corr']:13.3f}")
     for r in rows:
         if r["keypoints"] == "face mesh":
             print(f"  {r['motion']}, {r['skin']}: jaw {_met('jaw_corr', r['jaw_corr'])}, "

@@ -43,7 +43,8 @@ CROP_SCALE = 2.0  # residuals are fractions of the crop preprocess would take: t
 @dataclass
 class FitConfig:
     iters: int = 2
-    """Levenberg-Marquardt iterations per frame (each starts from the previous frame)"""
+    """Levenberg-Marquardt iterations per frame (each starts from the previous frame); with dense points the
+    second pass takes dense_iters of them and the first pass the rest (at least 1)"""
     first_iters: int = 30  # on a frame without a previous one
     damping: float = 1e-3  # initial lambda, relative to diag H
     max_tries: int = 6  # rejected steps (lambda x 10 each) before an iteration gives up
@@ -277,11 +278,12 @@ class FrameFitter:
         x = (prev_t if prev_t is not None else torch.from_numpy(self.initial(obs))).clone()
         n = iters if iters is not None else (self.cfg.iters if prev is not None else self.cfg.first_iters)
         with torch.no_grad():
+            n_dense = (self.cfg.dense_iters if prev is not None else n) if use_dense else 0
+            n_points = max(1, n - n_dense) if prev is not None else n
             # the next frame starts from the dense pass's result when there is one: no need to linearise here
-            x, f, uv, done = self._levenberg_marquardt(x, prev_t, obs_t, size, self.w_points, ALL_COLUMNS, n,
+            x, f, uv, done = self._levenberg_marquardt(x, prev_t, obs_t, size, self.w_points, ALL_COLUMNS, n_points,
                                                        end_linearised=not use_dense)
             if use_dense:
-                n_dense = self.cfg.dense_iters if prev is not None else n
                 x, f, uv, more = self._levenberg_marquardt(x, prev_t, obs_t, size, self.w, FACE_COLUMNS, n_dense,
                                                            end_linearised=False)
                 done += more

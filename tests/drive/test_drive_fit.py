@@ -194,8 +194,12 @@ def test_dense_pass_holds_the_placement_and_sharpens_the_expression(head, camera
         return np.stack(out)
 
     placement = np.arange(6)  # translation and neck
-    np.testing.assert_allclose(run(dense_fitter, True)[0, placement], run(dense_fitter, False)[0, placement],
-                               atol=1e-12)
+    f = dense_fitter
+    start = f.fit(uv[0, :70], None, iters=40).x
+    both = f.fit(noisy[1], start, dense=uv[1, 70:])
+    first = f.fit(noisy[1], start, iters=f.cfg.iters - f.cfg.dense_iters)  # the first pass alone
+    np.testing.assert_allclose(both.x[placement], first.x[placement], atol=1e-12)
+    assert both.iterations == f.cfg.iters and np.abs(both.x[6:] - first.x[6:]).max() > 1e-3
     cfg = FitConfig(iters=10, expr_prior=1e-4, tracking=TrackingConfig(smooth_expr=0, smooth_pose=0, smooth_trans=0))
     table = dense_table()
     alone = run(FrameFitter(LandmarkModel(head), camera, 70, cfg), False)
