@@ -10,6 +10,7 @@ from drive_helpers import MEDIAPIPE, needs_mediapipe
 from imavatar.cli import main
 from imavatar.data.format import read_parameters, read_sequence
 from imavatar.data.locate import open_split
+from imavatar.preprocess.dense import dense_table
 
 
 @needs_mediapipe
@@ -27,6 +28,7 @@ def test_drive_a_rendered_video(rendered, tmp_path, capsys):
     n = len(frames)
     fitted = read_sequence(out, check_images="header")  # image/ and mask/ too: `imavatar render --data` replays it
     assert len(fitted) == n and fitted.resolution == (192, 256) and "drive" in fitted.extra
+    assert fitted.extra["drive"]["dense_points"] == len(dense_table().point)  # the built-in head: the second pass
     assert len(open_split(out, "test")) == n
     expression, pose = read_parameters(out / "retargeted.json")  # what `imavatar-view --sequence` plays
     assert expression.shape == (n, 50) and np.abs(pose[:, :3]).max() == 0
