@@ -28,8 +28,8 @@ first 25 frames, against the subject's own parameters), over the frames fitted o
 the same fit after the One Euro filter, what the avatar receives). The row "truth (68)" feeds the same per-frame
 fit the subject's true 68 landmarks instead of the face mesh's: what is left is the fit's own share of the error;
 "truth (68 + dense)" adds the dense points where a perfect face mesh would put them (the dense table's surface
-points carried to the subject by its registration), which the fit's second pass uses. Motions: `test` is the synthetic benchmark's test
-split (expressions 2-4x the training norm over 20 components, jaw 0.2-0.45 rad, neck 0.16-0.3 rad: the mouth
+points carried to the subject by its registration), which the fit's second pass uses. Motions: `test` is the
+synthetic benchmark's test split (expressions 2-4x the training norm over 20 components, jaw 0.2-0.45 rad, neck 0.16-0.3 rad: the mouth
 moves mostly by expression); `moderate` a talking driver (expressions 1-2x over 10 components, jaw 0-0.35 rad,
 neck 0.05-0.3 rad). Skins: `procedural` is the synthetic heads' own colours; `photo` projects a photograph's
 skin, eyes, lips and hair onto the driver (`imavatar synth --texture photo`, scikit-image's astronaut): the face
@@ -258,7 +258,8 @@ def report(rows: list[dict], timing: dict, args) -> None:
           f"{'expr PC corr':>13s} {'PC gain':>8s} {'coeff10 corr':>13s}")
     for r in rows:
         print(f"{r['motion']:9s} {r['skin']:11s} {r['keypoints']:22s} {r['frames']:6d} {r['jaw_corr']:9.3f} "
-              f"{r['neck_deg']:9.2f} {r['neck_centred_deg']:8.2f} {r['expr_pc_corr']:13.3f} {r['expr_pc_gain']:8.2f} {r['expr10_corr']:13.3f}")
+              f"{r['neck_deg']:9.2f} {r['neck_centred_deg']:8.2f} {r['expr_pc_corr']:13.3f} {r['expr_pc_gain']:8.2f} "
+              f"{r['expr10_corr']:13.3f}")
     for r in rows:
         if r["keypoints"] == "face mesh":
             print(f"  {r['motion']}, {r['skin']}: jaw {_met('jaw_corr', r['jaw_corr'])}, "

@@ -60,8 +60,10 @@ class FitConfig:
     def check(self) -> "FitConfig":
         if not (np.isfinite(self.dense_weight) and self.dense_weight >= 0):
             raise ImavatarError(f"--dense-weight must be a number >= 0, got {self.dense_weight}")
-        if self.iters < 1 or self.dense_iters < 1:
+        if self.iters < 1:
             raise ImavatarError(f"--fit-iters must be >= 1, got {self.iters}")
+        if self.dense_iters < 1:
+            raise ImavatarError(f"FitConfig.dense_iters must be >= 1, got {self.dense_iters}")
         return self
 
 
