@@ -211,7 +211,7 @@ def test_dense_pass_holds_the_placement_and_sharpens_the_expression(head, camera
 
 def test_driver_takes_dense_points_on_the_builtin_topology_only(camera):
     from imavatar.drive.driver import DriveConfig, Driver
-    from imavatar.drive.identity import driver_head
+    from imavatar.drive.identity import DriverHead, driver_head
     from imavatar.drive.stream import FaceMeshHit
 
     head = driver_head()  # builtin:space, the dense table's topology
@@ -221,5 +221,9 @@ def test_driver_takes_dense_points_on_the_builtin_topology_only(camera):
     np.testing.assert_array_equal(driver.dense_points(FaceMeshHit(points, True)), points[table.point, :2])
     assert driver.dense_points(FaceMeshHit(points, False)) is None
     assert Driver(head, camera, DriveConfig(fit=FitConfig(dense_weight=0))).dense is None
+    # a FLAME driver (iBUG landmarks; here the built-in head under a FLAME name) keeps the keypoints alone,
+    # even on a topology of the table's size
+    flame = DriverHead(resolve_subject("builtin:0"), None, "flame:/models/generic_model.pkl")
+    assert flame.convention == "ibug" and Driver(flame, camera, DriveConfig()).dense is None
     with pytest.raises(ImavatarError, match="--dense-weight must be a number >= 0"):
         DriveConfig(fit=FitConfig(dense_weight=-1)).check()
