@@ -164,12 +164,13 @@ def true_dense_points(seq, subject: str) -> np.ndarray:
         _, tri, bary = closest_surface_points(rest, faces, wanted, k=32)
         bary = torch.from_numpy(bary)  # [D, 3]
         corners = torch.from_numpy(faces[tri].astype(np.int64))  # [D, 3]
+        K = intrinsics_matrix(torch.from_numpy(np.asarray(seq.intrinsics, np.float32)), RES).double()
+        world_mat = default_world_mat().double()
         out = []
         for a in range(0, len(expr), 25):
             v = head(expr[a:a + 25], pose[a:a + 25]).vertices  # [B, V, 3]
             pts = torch.einsum("bdkc,dk->bdc", v[:, corners], bary)
-            K = intrinsics_matrix(torch.from_numpy(np.asarray(seq.intrinsics, np.float32)), RES).double()
-            out.append(project(pts, default_world_mat().double().expand(len(v), 3, 4), K.expand(len(v), 3, 3)))
+            out.append(project(pts, world_mat.expand(len(v), 3, 4), K.expand(len(v), 3, 3)))
     uv = torch.cat(out).numpy()
     uv[..., 0] += (FRAME[0] - RES) // 2
     return uv

@@ -93,6 +93,12 @@ FACE_COLUMNS = _columns(("jaw", "eyes", "expr"))  # what the dense pass moves
 ALL_COLUMNS = torch.arange(N_PARAMS)
 
 
+def _pose(x: Tensor) -> Tensor:
+    """A parameter vector [65] -> its pose [15]: the global rotation stays zero, so the pose's values 3..14 are
+    the vector's POSE_COLUMNS."""
+    return torch.cat([x.new_zeros(3), x[POSE_COLUMNS]])
+
+
 def robust_weight(r2: Tensor, sigma: float) -> Tensor:
     """d/ds log(1 + s / sigma^2) at s = r2: the IRLS weight of the Cauchy cost (tracking.robust)."""
     return 1.0 / (sigma ** 2 + r2)
@@ -178,9 +184,7 @@ class FrameFitter:
         last = self._linear.get(dense)
         if last is not None and torch.equal(last[0], x):
             return last[1], last[2]
-        pose = torch.cat([x.new_zeros(3), x[POSE_COLUMNS]])  # [15]: the global rotation stays zero, so
-        # the pose's values 3..14 are the vector's POSE_COLUMNS 3..14
-        pts, d_pose, d_expr = self.rigs[dense].linearise(x[EXPR_COLUMNS], pose, POSE_COLUMNS, POSE_STEP)
+        pts, d_pose, d_expr = self.rigs[dense].linearise(x[EXPR_COLUMNS], _pose(x), POSE_COLUMNS, POSE_STEP)
         n = pts.shape[0]
         dL = torch.cat([torch.eye(3, dtype=x.dtype).expand(n, 3, 3), d_pose, d_expr], 2)  # [P + D, 3, 65]
         cam = pts + x[:3]  # camera coordinates = L + t
@@ -193,8 +197,7 @@ class FrameFitter:
 
     def points(self, x: Tensor, dense: bool = False) -> Tensor:
         """uv [R, 2] at x [65] without the Jacobian (one skinning instead of linearise's 63)."""
-        pose = torch.cat([x.new_zeros(3), x[POSE_COLUMNS]])
-        cam = self.rigs[dense](x[None, EXPR_COLUMNS], pose[None])[0] + x[:3]
+        cam = self.rigs[dense](x[None, EXPR_COLUMNS], _pose(x)[None])[0] + x[:3]
         return self.focal * cam[:, :2] / cam[:, 2:] + self.centre
 
     def normal_equations(self, x: Tensor, prev: Tensor | None, obs: Tensor, size: float,
@@ -275,7 +278,7 @@ class FrameFitter:
         Jacobian), so an accepted step costs one evaluation and the next frame starts linearised.
         """
         obs_t, use_dense = self._observed(obs, dense)
-        size = float(face_box(np.asarray(obs, np.float64)[:68], CROP_SCALE)[2])
+        size = float(face_box(obs_t[:68].numpy(), CROP_SCALE)[2])
         prev_t = None if prev is None else torch.as_tensor(np.asarray(prev), dtype=torch.float64)
         x = (prev_t if prev_t is not None else torch.from_numpy(self.initial(obs))).clone()
         n = iters if iters is not None else (self.cfg.iters if prev is not None else self.cfg.first_iters)
